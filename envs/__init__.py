@@ -1,0 +1,37 @@
+"""Gymnasium environments of impulsive plants, simulated exactly (event-driven).
+
+Importing this package registers the ids ``impulsive/Thermostat-v0``,
+``impulsive/BouncingBall-v0``, ``impulsive/RockingBlock-v0`` and
+``impulsive/FrictionPendulum-v0``. The env classes load on first use.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+from .base import Event, ImpulsiveEnv, PlantParams
+from .registration import ENV_IDS, ENVS, register_envs
+
+_LAZY = {
+    "ThermostatEnv": "thermostat",
+    "ThermostatParams": "thermostat",
+    "BouncingBallEnv": "bouncing_ball",
+    "BouncingBallParams": "bouncing_ball",
+    "RockingBlockEnv": "rocking_block",
+    "RockingBlockParams": "rocking_block",
+    "FrictionPendulumEnv": "friction_pendulum",
+    "FrictionPendulumParams": "friction_pendulum",
+}
+
+__all__ = ["ENVS", "ENV_IDS", "Event", "ImpulsiveEnv", "PlantParams", "register_envs", *_LAZY]
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        module = importlib.import_module(f".{_LAZY[name]}", __name__)
+        return getattr(module, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+register_envs()

@@ -1,0 +1,508 @@
+"""Shared machinery of the impulsive plants: parameters, noise, actions, events, rendering.
+
+Every plant of this package follows one time convention, written here once:
+
+* Samples are taken at ``t_k = k * dt`` [s], ``k = 0, 1, ...``; ``reset`` returns the
+  sample at ``t_0 = 0`` and the ``k``-th call to ``step`` returns the sample at ``t_k``.
+* The action given to ``step`` is held constant (zero-order hold) over
+  ``[t_{k-1}, t_k)``.
+* Between samples the plant is simulated exactly: every impact or switch inside the
+  interval is located (in closed form where one exists, otherwise by root finding on a
+  tight ODE solution) and applied at its own instant, so it may fall between samples.
+* The measured output is the true output plus measurement noise drawn from the env's
+  ``np_random``; the true output, state and parameters are returned in ``info`` so that
+  estimators can be scored.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+from typing import Any, ClassVar, NamedTuple
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from gymnasium.error import DependencyNotInstalled
+
+NOISE_KINDS = ("gaussian", "uniform")
+BACKENDS = ("analytic", "pymunk")
+
+
+class Event(NamedTuple):
+    """One true event of a plant: an impact, a switch, a stick or a lift-off.
+
+    Attributes:
+        t: Instant of the event [s].
+        kind: What happened (``"impact"``, ``"switch_on"``, ``"stick"``, ...).
+        before: True state just before the event (keys as in ``info["state"]``).
+        after: True state just after the event.
+        impulsive: Whether the event is a switching instant in the sense of the seed's
+            class (8), i.e. whether it is reported in ``info["switch_times"]``.
+    """
+
+    t: float
+    kind: str
+    before: dict[str, float]
+    after: dict[str, float]
+    impulsive: bool = True
+
+
+# --------------------------------------------------------------------------- parameters
+
+
+@dataclasses.dataclass(frozen=True)
+class PlantParams:
+    """Base of the frozen, validated parameter dataclasses of the plants.
+
+    Subclasses declare float fields with SI units in comments and implement
+    :meth:`_validate`, using the ``_require_*`` helpers so that every error is a
+    ``ValueError`` that names the field and the bad value.
+    """
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if value is None:
+                continue
+            if isinstance(value, bool) or not isinstance(value, int | float | np.floating):
+                raise ValueError(
+                    f"{type(self).__name__}.{f.name} must be a real number, actual value: {value!r}"
+                )
+            if not math.isfinite(value):
+                raise ValueError(
+                    f"{type(self).__name__}.{f.name} must be finite, actual value: {value!r}"
+                )
+            object.__setattr__(self, f.name, float(value))
+        self._validate()
+
+    def _validate(self) -> None:
+        """Check the relations between fields; raise ``ValueError`` on failure."""
+
+    def _fail(self, name: str, requirement: str) -> None:
+        raise ValueError(
+            f"{type(self).__name__}.{name} must be {requirement}, "
+            f"actual value: {getattr(self, name)!r}"
+        )
+
+    def _require_positive(self, *names: str) -> None:
+        for name in names:
+            if not getattr(self, name) > 0:
+                self._fail(name, "> 0")
+
+    def _require_in(
+        self, name: str, low: float, high: float, *, low_open: bool = False, high_open: bool = False
+    ) -> None:
+        value = getattr(self, name)
+        ok_low = value > low if low_open else value >= low
+        ok_high = value < high if high_open else value <= high
+        if not (ok_low and ok_high):
+            interval = f"{'(' if low_open else '['}{low:g}, {high:g}{')' if high_open else ']'}"
+            self._fail(name, f"in {interval}")
+
+    def as_dict(self) -> dict[str, float]:
+        """The parameters as a plain ``{name: value}`` dict (JSON-serialisable)."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+
+    def replace(self, **changes: float) -> PlantParams:
+        """A copy with some fields changed, validated again."""
+        return dataclasses.replace(self, **changes)
+
+    @classmethod
+    def field_names(cls) -> tuple[str, ...]:
+        """Names of the parameters, in declaration order."""
+        return tuple(f.name for f in dataclasses.fields(cls))
+
+
+def _check_randomize(
+    params_class: type[PlantParams], nominal: PlantParams, randomize: Mapping[str, Any] | None
+) -> dict[str, tuple[float, float]]:
+    """Validate ``randomize = {name: (low, high)}`` against a parameter class."""
+    if randomize is None:
+        return {}
+    if not isinstance(randomize, Mapping):
+        raise ValueError(
+            "randomize must be a mapping {parameter name: (low, high)}, "
+            f"actual value: {randomize!r}"
+        )
+    names = params_class.field_names()
+    ranges: dict[str, tuple[float, float]] = {}
+    for name, bounds in randomize.items():
+        if name not in names:
+            raise ValueError(
+                f"randomize names an unknown parameter {name!r}; "
+                f"the parameters of {params_class.__name__} are {list(names)}"
+            )
+        try:
+            low, high = (float(b) for b in bounds)
+        except (TypeError, ValueError):
+            raise ValueError(
+                f"randomize[{name!r}] must be a pair (low, high), actual value: {bounds!r}"
+            ) from None
+        if not (math.isfinite(low) and math.isfinite(high) and low <= high):
+            raise ValueError(
+                f"randomize[{name!r}] must be finite with low <= high, actual value: {bounds!r}"
+            )
+        ranges[name] = (low, high)
+    # Both corners must be valid parameter sets; the draws lie between them.
+    if ranges:
+        nominal.replace(**{n: lo for n, (lo, _) in ranges.items()})
+        nominal.replace(**{n: hi for n, (_, hi) in ranges.items()})
+    return ranges
+
+
+# --------------------------------------------------------------------------------- env
+
+
+class ImpulsiveEnv(gym.Env[np.ndarray, Any]):
+    """Base class of the impulsive plants (see the module docstring for the time convention).
+
+    Subclasses set the class attributes, build their spaces in ``__init__`` after calling
+    ``super().__init__``, and implement :meth:`_reset_state`, :meth:`_advance`,
+    :meth:`_true_output`, :meth:`_state_dict`, :meth:`_get_obs` and :meth:`_draw`.
+
+    Args:
+        backend: ``"analytic"`` (exact event-driven simulation). ``"pymunk"`` is planned
+            for the mechanical plants and raises ``NotImplementedError`` until it exists.
+        dt: Sample period [s]; ``None`` takes the plant's default.
+        noise: ``"gaussian"`` or ``"uniform"`` measurement noise on the output.
+        noise_std: Standard deviation of the measurement noise, in the output's units.
+            Uniform noise of standard deviation ``s`` is drawn on ``[-sqrt(3) s, sqrt(3) s]``
+            (the seed's "+/- 4 % max(y)" is ``noise="uniform"``,
+            ``noise_std = 0.04 max|y| / sqrt(3)``).
+        randomize: ``{parameter name: (low, high)}``; each listed parameter is drawn
+            uniformly from its range at every ``reset`` (from ``np_random``), the others keep
+            their nominal value.
+        render_mode: ``None``, ``"rgb_array"`` or ``"human"``.
+        **params: The physical parameters of the plant, by name.
+    """
+
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
+
+    params_class: ClassVar[type[PlantParams]]
+    backends_planned: ClassVar[tuple[str, ...]] = ("analytic",)
+    default_dt: ClassVar[float] = 0.01
+    screen_size: ClassVar[tuple[int, int]] = (480, 360)
+
+    def __init__(
+        self,
+        *,
+        backend: str = "analytic",
+        dt: float | None = None,
+        noise: str = "gaussian",
+        noise_std: float = 0.0,
+        randomize: Mapping[str, Any] | None = None,
+        render_mode: str | None = None,
+        **params: float,
+    ) -> None:
+        name = type(self).__name__
+        if backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {BACKENDS}, actual value: {backend!r}")
+        if backend != "analytic":
+            if backend in self.backends_planned:
+                raise NotImplementedError(
+                    f"backend={backend!r} for {name} is not implemented yet; use backend='analytic'"
+                )
+            raise ValueError(
+                f"{name} has no {backend!r} backend (available: 'analytic'), "
+                f"actual value: {backend!r}"
+            )
+        self.backend = backend
+        dt = self.default_dt if dt is None else dt
+        if isinstance(dt, bool) or not isinstance(dt, int | float) or not (0 < dt < math.inf):
+            raise ValueError(f"dt must be a finite number > 0 [s], actual value: {dt!r}")
+        self.dt = float(dt)
+        if noise not in NOISE_KINDS:
+            raise ValueError(f"noise must be one of {NOISE_KINDS}, actual value: {noise!r}")
+        self.noise = noise
+        if (
+            isinstance(noise_std, bool)
+            or not isinstance(noise_std, int | float)
+            or not (0 <= noise_std < math.inf)
+        ):
+            raise ValueError(f"noise_std must be finite and >= 0, actual value: {noise_std!r}")
+        self.noise_std = float(noise_std)
+        unknown = set(params) - set(self.params_class.field_names())
+        if unknown:
+            raise TypeError(
+                f"{name} got unknown keyword argument(s) {sorted(unknown)}; its physical "
+                f"parameters are {list(self.params_class.field_names())}"
+            )
+        self.nominal_params = self.params_class(**params)
+        self.randomize = _check_randomize(self.params_class, self.nominal_params, randomize)
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode must be None or one of {self.metadata['render_modes']}, "
+                f"actual value: {render_mode!r}"
+            )
+        self.render_mode = render_mode
+        self.params = self.nominal_params
+        self.k = 0
+        self.t = 0.0
+        self.events: list[Event] = []
+        self.last_action: Any = None
+        self._y_true = 0.0
+        self._y_measured = 0.0
+        self._screen = None
+        self._clock = None
+
+    # ------------------------------------------------------------------ Gymnasium API
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Draw the parameters and the initial state; return the first sample.
+
+        Args:
+            seed: Seed of ``np_random``.
+            options: Plant-specific initial state (see the env's *Starting State*) and
+                ``"params"``: a mapping of parameter values to use for this episode,
+                overriding both the nominal values and the randomisation.
+        """
+        super().reset(seed=seed)
+        options = dict(options or {})
+        params = self.nominal_params
+        if self.randomize:
+            draws = {
+                n: float(self.np_random.uniform(lo, hi)) for n, (lo, hi) in self.randomize.items()
+            }
+            params = params.replace(**draws)
+        if "params" in options:
+            overrides = options.pop("params")
+            if not isinstance(overrides, Mapping):
+                raise ValueError(
+                    f"options['params'] must be a mapping, actual value: {overrides!r}"
+                )
+            unknown = set(overrides) - set(self.params_class.field_names())
+            if unknown:
+                raise ValueError(
+                    f"options['params'] names unknown parameter(s) {sorted(unknown)}; "
+                    f"known: {list(self.params_class.field_names())}"
+                )
+            params = params.replace(**overrides)
+        self.params = params
+        self.k = 0
+        self.t = 0.0
+        self.events = []
+        self.last_action = None
+        self._reset_state(options)
+        self._y_true = self._true_output()
+        self._y_measured = self._measure(self._y_true)
+        obs = self._get_obs(self._y_measured)
+        if self.render_mode == "human":
+            self.render()
+        return obs, self._info([], 0.0)
+
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """Hold ``action`` over one sample period and return the next sample."""
+        u = self._check_action(action)
+        t0 = self.t
+        t1 = (self.k + 1) * self.dt
+        n_before = len(self.events)
+        reward, terminated = self._advance(u, t0, t1)
+        self.k += 1
+        self.t = t1
+        self.last_action = u
+        self._y_true = self._true_output()
+        self._y_measured = self._measure(self._y_true)
+        obs = self._get_obs(self._y_measured)
+        switch_times = [e.t for e in self.events[n_before:] if e.impulsive]
+        if self.render_mode == "human":
+            self.render()
+        return obs, float(reward), bool(terminated), False, self._info(switch_times, u)
+
+    def render(self) -> np.ndarray | None:
+        """Draw the scene; an ``(H, W, 3)`` uint8 array for ``render_mode="rgb_array"``."""
+        if self.render_mode is None:
+            gym.logger.warn(
+                "You are calling render method without specifying any render mode. "
+                "You can specify the render_mode at initialization, "
+                f'e.g. gym.make("{self.spec.id if self.spec else "..."}", render_mode="rgb_array")'
+            )
+            return None
+        try:
+            import pygame
+        except ImportError as e:
+            raise DependencyNotInstalled(
+                'pygame is not installed, run `pip install "impulsive-gym[render]"`'
+            ) from e
+        width, height = self.screen_size
+        if self._screen is None:
+            if self.render_mode == "human":
+                pygame.display.init()
+                self._screen = pygame.display.set_mode((width, height))
+            else:
+                self._screen = pygame.Surface((width, height))
+        if self._clock is None:
+            self._clock = pygame.time.Clock()
+        surf = pygame.Surface((width, height))
+        surf.fill((255, 255, 255))
+        self._draw(surf, pygame)
+        self._screen.blit(surf, (0, 0))
+        if self.render_mode == "human":
+            pygame.event.pump()
+            self._clock.tick(self.metadata["render_fps"])
+            pygame.display.flip()
+            return None
+        return np.transpose(np.array(pygame.surfarray.pixels3d(self._screen)), axes=(1, 0, 2))
+
+    def close(self) -> None:
+        """Close the pygame window, if one was opened."""
+        if self._screen is not None and self.render_mode == "human":
+            import pygame
+
+            pygame.display.quit()
+        self._y_true = 0.0
+        self._y_measured = 0.0
+        self._screen = None
+        self._clock = None
+
+    # ------------------------------------------------------------------ helpers
+
+    @property
+    def switch_times(self) -> list[float]:
+        """All true switching/impact instants since the last reset [s]."""
+        return [e.t for e in self.events if e.impulsive]
+
+    def _measure(self, y: float) -> float:
+        """Measured output: the true output plus noise drawn from ``np_random``."""
+        if self.noise_std == 0.0:
+            return y
+        if self.noise == "gaussian":
+            return y + self.noise_std * float(self.np_random.standard_normal())
+        half_width = math.sqrt(3.0) * self.noise_std
+        return y + float(self.np_random.uniform(-half_width, half_width))
+
+    def _info(self, switch_times: list[float], u: Any) -> dict[str, Any]:
+        return {
+            "t": self.t,
+            "params": self.params.as_dict(),
+            "switch_times": switch_times,
+            "state": self._state_dict(),
+            "y_true": self._y_true,
+            "y_measured": self._y_measured,
+            "input": u,
+        }
+
+    def _check_action(self, action: Any) -> Any:
+        """Validate an action; return the value the plant applies (see ``## Action Space``)."""
+        space = self.action_space
+        if isinstance(space, spaces.Discrete):
+            arr = np.asarray(action)
+            if arr.shape not in ((), (1,)):
+                raise ValueError(
+                    f"action must be a scalar integer in [0, {space.n - 1}], "
+                    f"actual value: {action!r} (shape {arr.shape})"
+                )
+            value = arr.reshape(()).item()
+            if isinstance(value, float) and not math.isfinite(value):
+                raise ValueError(f"action must be finite, actual value: {action!r}")
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, int | float)
+                or value != int(value)
+                or not 0 <= value < space.n
+            ):
+                raise ValueError(
+                    f"action must be an integer in [0, {space.n - 1}], actual value: {action!r}"
+                )
+            return int(value)
+        assert isinstance(space, spaces.Box)
+        try:
+            arr = np.asarray(action, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"action must be a real array, actual value: {action!r}") from None
+        if arr.shape == ():
+            arr = arr.reshape(space.shape)
+        if arr.shape != space.shape:
+            raise ValueError(
+                f"action must have shape {space.shape}, actual value: {action!r} "
+                f"(shape {arr.shape})"
+            )
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"action must be finite, actual value: {action!r}")
+        # Out-of-bounds actions saturate: the actuator delivers at most its bound.
+        return float(np.clip(arr, space.low.astype(np.float64), space.high.astype(np.float64))[0])
+
+    def _record(
+        self,
+        t: float,
+        kind: str,
+        before: dict[str, float],
+        after: dict[str, float],
+        impulsive: bool = True,
+    ) -> None:
+        self.events.append(Event(float(t), kind, dict(before), dict(after), impulsive))
+
+    # ------------------------------------------------------------------ to implement
+
+    def _reset_state(self, options: dict[str, Any]) -> None:
+        """Set the initial true state from ``options`` or draws from ``np_random``."""
+        raise NotImplementedError
+
+    def _advance(self, u: Any, t0: float, t1: float) -> tuple[float, bool]:
+        """Simulate exactly from ``t0`` to ``t1`` with input ``u``; return (reward, terminated)."""
+        raise NotImplementedError
+
+    def _true_output(self) -> float:
+        """The noise-free measured output ``y`` of the current state."""
+        raise NotImplementedError
+
+    def _state_dict(self) -> dict[str, float]:
+        """The true state as ``{name: value}``."""
+        raise NotImplementedError
+
+    def _get_obs(self, y_measured: float) -> np.ndarray:
+        """The float32 observation built from the measured output."""
+        raise NotImplementedError
+
+    def _draw(self, surf: Any, pygame: Any) -> None:
+        """Draw the current scene on a pygame ``Surface`` of size ``screen_size``."""
+        raise NotImplementedError
+
+
+class ForcedPlantEnv(ImpulsiveEnv):
+    """An impulsive plant driven by one bounded, continuous input (the mechanical plants).
+
+    Action: the *normalised* input ``a`` in ``Box(-1, 1, (1,), float32)``; the plant
+    applies ``u = u_max * a`` in the input's physical units (``info["input"]`` reports
+    ``u``). A scalar is accepted too. Non-finite or wrongly shaped actions raise
+    ``ValueError``; finite actions outside ``[-1, 1]`` are clipped to it (the actuator
+    saturates at ``u_max``).
+
+    Observation: ``[y_measured, u_last, t]`` as float32, where ``u_last`` is the physical
+    input applied over the last sample period (0 after ``reset``) and ``t`` the time [s]:
+    the estimators need the input that drove the output, and the time makes the
+    finite-horizon control task Markov in its clock.
+
+    Args:
+        u_max: Bound of the physical input, in its units (> 0).
+        **kwargs: Passed to :class:`ImpulsiveEnv`.
+    """
+
+    default_u_max: ClassVar[float] = 1.0
+
+    def __init__(self, *, u_max: float | None = None, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        u_max = self.default_u_max if u_max is None else u_max
+        if (
+            isinstance(u_max, bool)
+            or not isinstance(u_max, int | float)
+            or not (0 < u_max < math.inf)
+        ):
+            raise ValueError(f"u_max must be finite and > 0, actual value: {u_max!r}")
+        self.u_max = float(u_max)
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
+        self.observation_space = spaces.Box(
+            low=np.array([-np.inf, -self.u_max, 0.0], dtype=np.float32),
+            high=np.array([np.inf, self.u_max, np.inf], dtype=np.float32),
+            dtype=np.float32,
+        )
+
+    def _check_action(self, action: Any) -> float:
+        return self.u_max * super()._check_action(action)
+
+    def _get_obs(self, y_measured: float) -> np.ndarray:
+        u_last = 0.0 if self.last_action is None else self.last_action
+        return np.array([y_measured, u_last, self.t], dtype=np.float32)

@@ -1,0 +1,62 @@
+"""Registration of the impulsive plants with Gymnasium (safe to call more than once)."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import gymnasium as gym
+
+
+class EnvInfo(NamedTuple):
+    """What ``impulsive-gym list`` shows about one registered env."""
+
+    id: str
+    entry_point: str
+    max_episode_steps: int
+    backends: tuple[str, ...]
+    description: str
+
+
+ENVS: tuple[EnvInfo, ...] = (
+    EnvInfo(
+        "impulsive/Thermostat-v0",
+        "impulsive_gym.envs.thermostat:ThermostatEnv",
+        1000,
+        ("analytic",),
+        "Room heated through a hysteresis thermostat known only by its switching bands.",
+    ),
+    EnvInfo(
+        "impulsive/BouncingBall-v0",
+        "impulsive_gym.envs.bouncing_ball:BouncingBallEnv",
+        1000,
+        ("analytic",),
+        "Ball under gravity and a vertical force, inelastic impacts on the floor.",
+    ),
+    EnvInfo(
+        "impulsive/RockingBlock-v0",
+        "impulsive_gym.envs.rocking_block:RockingBlockEnv",
+        1000,
+        ("analytic",),
+        "Housner rocking block on an accelerated ground, impacts at each pivot change.",
+    ),
+    EnvInfo(
+        "impulsive/FrictionPendulum-v0",
+        "impulsive_gym.envs.friction_pendulum:FrictionPendulumEnv",
+        1200,
+        ("analytic",),
+        "Pendulum with asymmetric Coulomb friction and stick-slip, driven by a torque.",
+    ),
+)
+
+ENV_IDS: tuple[str, ...] = tuple(info.id for info in ENVS)
+
+
+def register_envs() -> None:
+    """Register every impulsive env with Gymnasium; ids already registered are left alone."""
+    for info in ENVS:
+        if info.id not in gym.registry:
+            gym.register(
+                id=info.id,
+                entry_point=info.entry_point,
+                max_episode_steps=info.max_episode_steps,
+            )

@@ -1,0 +1,1 @@
+"""The ``impulsive-gym`` command line: one module per subcommand."""

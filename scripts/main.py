@@ -1,0 +1,22 @@
+"""Entry point of the ``impulsive-gym`` command line."""
+
+from __future__ import annotations
+
+import click
+
+from .list_cmd import list_cmd
+from .simulate import simulate
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(package_name="impulsive-gym")
+def cli() -> None:
+    """Impulsive plants as Gymnasium environments, and their switch-agnostic estimators."""
+
+
+cli.add_command(list_cmd)
+cli.add_command(simulate)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    cli()

@@ -1,0 +1,102 @@
+"""The ``impulsive-gym`` command line: list and simulate."""
+
+import csv
+import json
+import math
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from impulsive_gym.envs import ENV_IDS
+from impulsive_gym.envs.bouncing_ball import BouncingBallParams
+from impulsive_gym.scripts.main import cli
+
+
+def invoke(*args):
+    return CliRunner().invoke(cli, [str(a) for a in args], catch_exceptions=False)
+
+
+def test_list_shows_every_id_with_its_backends():
+    result = invoke("list")
+    assert result.exit_code == 0
+    for env_id in ENV_IDS:
+        assert env_id in result.output
+    assert "analytic" in result.output
+
+
+def read_csv(path):
+    with open(path) as fh:
+        rows = list(csv.reader(fh))
+    return rows[0], np.array(rows[1:], dtype=float)
+
+
+def test_simulate_ball_impact_instants_equal_the_exact_ones(tmp_path):
+    out = tmp_path / "ball.csv"
+    result = invoke(
+        "simulate", "impulsive/BouncingBall-v0", "--steps", 600, "--seed", 3, "--param", "e=0.75",
+        "--out", out,
+    )
+    assert result.exit_code == 0, result.output
+    header, data = read_csv(out)
+    assert header == ["t", "y", "u", "y_true"]
+    assert data.shape == (600, 4)
+    np.testing.assert_array_equal(data[:, 1], data[:, 3])  # zero noise: y == y_true
+    np.testing.assert_allclose(data[:, 0], 0.01 * np.arange(600), rtol=0, atol=1e-12)
+    sidecar = json.loads(out.with_suffix(".json").read_text())
+    p = BouncingBallParams(**sidecar["params"])
+    assert p.e == 0.75
+    # Exact impact sequence of a ball dropped from rest at h0 = y_true(0).
+    h0 = data[0, 3]
+    v = math.sqrt(2 * p.g * h0)
+    t = math.sqrt(2 * h0 / p.g)
+    exact = [t]
+    while p.e * v >= p.rest_speed:
+        v *= p.e
+        t += 2 * v / p.g
+        exact.append(t)
+    assert len(sidecar["switch_times"]) == len(exact) > 20
+    assert np.max(np.abs(np.array(sidecar["switch_times"]) - exact)) < 1e-9
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+@pytest.mark.parametrize("policy", ["zero", "sine"])
+def test_simulate_every_env_and_policy(tmp_path, env_id, policy):
+    out = tmp_path / "run.csv"
+    result = invoke(
+        "simulate", env_id, "--steps", 50, "--noise-std", 0.01, "--policy", policy, "--out", out
+    )
+    assert result.exit_code == 0, result.output
+    _, data = read_csv(out)
+    assert data.shape == (50, 4) and np.all(np.isfinite(data))
+    assert np.any(data[:, 1] != data[:, 3])  # noise was added
+    sidecar = json.loads(out.with_suffix(".json").read_text())
+    assert sidecar["env_id"] == env_id and sidecar["policy"] == policy
+
+
+def test_simulate_same_seed_same_bytes(tmp_path):
+    for name in ("a", "b"):
+        invoke("simulate", "impulsive/FrictionPendulum-v0", "--steps", 100, "--seed", 5,
+               "--noise-std", 0.02, "--policy", "sine", "--out", tmp_path / f"{name}.csv")
+    assert (tmp_path / "a.csv").read_bytes() == (tmp_path / "b.csv").read_bytes()
+    assert (tmp_path / "a.json").read_bytes() == (tmp_path / "b.json").read_bytes()
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["impulsive/Nope-v0"], "Nope"),
+        (["impulsive/BouncingBall-v0", "--param", "e=1.5"], "1.5"),
+        (["impulsive/BouncingBall-v0", "--param", "e"], "NAME=VALUE"),
+        (["impulsive/BouncingBall-v0", "--param", "e=abc"], "abc"),
+        (["impulsive/BouncingBall-v0", "--param", "mass=2"], "mass"),
+        (["impulsive/BouncingBall-v0", "--steps", "0"], "0"),
+        (["impulsive/BouncingBall-v0", "--noise-std", "-1"], "-1"),
+    ],
+)
+def test_simulate_bad_input_names_the_value(tmp_path, args, message):
+    out = tmp_path / "x.csv"
+    result = CliRunner().invoke(cli, ["simulate", *args, "--out", str(out)])
+    assert result.exit_code == 2
+    assert message in result.output
+    assert not out.exists()
