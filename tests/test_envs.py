@@ -212,3 +212,31 @@ def test_time_limit_truncates(info):
         if terminated:
             break
         assert truncated == (k == info.max_episode_steps - 1)
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_human_render_on_a_virtual_display(env_id, monkeypatch):
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")  # no screen on CI machines
+    env = gym.make(env_id, render_mode="human")
+    env.reset(seed=0)
+    for _ in range(3):
+        env.step(env.action_space.sample())
+    assert env.render() is None
+    env.close()
+
+
+def test_render_without_pygame_names_the_pip_command(monkeypatch):
+    import builtins
+
+    real_import = builtins.__import__
+
+    def no_pygame(name, *args, **kwargs):
+        if name == "pygame" or name.startswith("pygame."):
+            raise ImportError("No module named 'pygame'")
+        return real_import(name, *args, **kwargs)
+
+    env = gym.make("impulsive/BouncingBall-v0", render_mode="rgb_array")
+    env.reset(seed=0)
+    monkeypatch.setattr(builtins, "__import__", no_pygame)
+    with pytest.raises(gym.error.DependencyNotInstalled, match=r"pip install"):
+        env.render()
