@@ -17,13 +17,13 @@ MECHANICAL = [i for i in ENV_IDS if "Thermostat" not in i]
 
 @pytest.mark.parametrize("env_id", ENV_IDS)
 def test_gymnasium_check_env(env_id):
-    env = gym.make(env_id)
+    env = gym.make(env_id, render_mode="rgb_array")  # the checker renders too
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # the checker's warnings are failures here...
         # ...except this one: the measured output carries unbounded (Gaussian) noise and
         # the time grows without bound, so infinite observation bounds are the truth.
         warnings.filterwarnings("ignore", message=r".*Box observation space (min|max)imum")
-        gym_check_env(env.unwrapped, skip_render_check=True)
+        gym_check_env(env.unwrapped)
     env.close()
 
 

@@ -1,0 +1,270 @@
+r"""Compactly supported B-spline filters and their derivatives, batch and online.
+
+One time/shape convention for the whole estimator layer: a signal is sampled at
+``t_n = n dt``, ``n = 0, 1, ...``, as an array of shape ``(n_samples,)`` (or
+``(n_channels, n_samples)`` for a bank); the signal is zero before ``t = 0`` and may jump
+there.
+
+The filter is the seed's kernel
+
+.. math::
+
+    h(s) = e^{-s \tau} \left( \frac{1 - e^{-sT}}{s} \right)^N ,
+
+an ``N``-fold box of width ``T`` (a B-spline of degree ``N - 1``) delayed by ``\tau``,
+supported on ``[\tau, \tau + N T]``. Its derivatives are
+
+.. math::
+
+    s^k h(s) = e^{-s \tau} (1 - e^{-sT})^k \left( \frac{1 - e^{-sT}}{s} \right)^{N-k},
+
+``N - k`` boxes followed by ``k`` combs: a piecewise polynomial kernel for ``k < N`` and
+the exact comb ``sum_m (-1)^m C(N, m) delta(t - tau - m T)`` for ``k = N``.
+
+Discretisation (``T = D dt``, ``tau = L dt`` with integers ``D, L``). Each box is a
+running trapezoid integral over the last ``D`` samples, realised as a running sum
+interleaved with its own comb:
+
+.. math::
+
+    d_n = \tfrac{dt}{2} (x_n + x_{n-1}),\ d_0 = 0, \qquad
+    b_n = b_{n-1} + (d_n - d_{n-D}),
+
+so that ``b_n = \int_{t_n - T}^{t_n} x`` by the trapezoid rule, the first sample
+weighted 1/2 (the signal jumps at ``t = 0``): the error is ``O(dt^2)``. The combs
+``c_n = x_n - x_{n-D}`` come after the boxes, where the signal is continuous, so they are
+exact; the delay is a shift by ``L`` samples. (Cascading ``N`` pure integrators first and
+the combs after, the classic CIC order, drifts in float64; the interleaved running sum
+does not.) The batch realisation (:func:`bspline_bank`) evaluates exactly the same
+recursions with ``numpy.cumsum`` and gives the same bits as the online one
+(:class:`OnlineBSplineBank`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+
+class FilterDesignError(ValueError):
+    """A filter that cannot be realised on the sampling grid or violates the dwell bound."""
+
+
+@dataclasses.dataclass(frozen=True)
+class BSplineFilter:
+    """The kernel ``h(s) = e^{-s tau} ((1 - e^{-sT}) / s)^N``.
+
+    Attributes:
+        order: ``N`` >= 1, the number of boxes (the filter's relative degree).
+        knot: ``T`` [s] > 0, the width of each box.
+        delay: ``tau`` [s] >= 0.
+    """
+
+    order: int
+    knot: float
+    delay: float = 0.0
+
+    def __post_init__(self) -> None:
+        if isinstance(self.order, bool) or not isinstance(self.order, int) or self.order < 1:
+            raise FilterDesignError(f"order must be an integer >= 1, actual value: {self.order!r}")
+        if not (0 < self.knot < math.inf):
+            raise FilterDesignError(f"knot must be finite and > 0 [s], actual value: {self.knot!r}")
+        if not (0 <= self.delay < math.inf):
+            raise FilterDesignError(
+                f"delay must be finite and >= 0 [s], actual value: {self.delay!r}"
+            )
+
+    @property
+    def support(self) -> float:
+        """End of the support, ``tau + N T`` [s]."""
+        return self.delay + self.order * self.knot
+
+    def samples(self, dt: float) -> tuple[int, int]:
+        """The knot and delay in samples, ``(D, L)``, checked to lie on the grid.
+
+        Raises:
+            FilterDesignError: If ``T / dt`` or ``tau / dt`` is not an integer (to 1e-9).
+        """
+        if not (0 < dt < math.inf):
+            raise FilterDesignError(f"dt must be finite and > 0 [s], actual value: {dt!r}")
+        out = []
+        for name, value in (("knot", self.knot), ("delay", self.delay)):
+            n = round(value / dt)
+            if abs(n * dt - value) > 1e-9 * max(value, dt):
+                raise FilterDesignError(
+                    f"{name} must be a whole number of samples of dt = {dt!r} s, "
+                    f"actual value: {value!r} s ({value / dt!r} samples)"
+                )
+            out.append(int(n))
+        if out[0] < 1:
+            raise FilterDesignError(f"knot must span at least one sample, actual value: {self.knot!r}")
+        return out[0], out[1]
+
+    def kernel(self, t: np.ndarray, k: int = 0) -> np.ndarray:
+        """Exact values of the kernel ``s^k h`` at times ``t`` [s], for ``k < N``.
+
+        The B-spline of degree ``N - 1 - k`` built by ``k`` combs; at a knot the average
+        of the one-sided limits (for plots and tests; the filtering never samples it).
+        """
+        if not 0 <= k < self.order:
+            raise ValueError(f"k must be in [0, {self.order - 1}], actual value: {k!r}")
+        t = np.asarray(t, dtype=np.float64) - self.delay
+        n_box = self.order - k
+        out = np.zeros_like(t)
+        for m in range(k + 1):
+            out += (-1) ** m * math.comb(k, m) * _box_power(t - m * self.knot, n_box, self.knot)
+        return out
+
+
+def _box_power(t: np.ndarray, n: int, width: float) -> np.ndarray:
+    """Kernel of ``((1 - e^{-s w}) / s)^n``: the cardinal B-spline, by its truncated powers."""
+    out = np.zeros_like(t)
+    for m in range(n + 1):
+        shifted = t - m * width
+        if n == 1:
+            # a box: average value 1/2 at its two edges
+            pos = np.where(shifted > 0, 1.0, np.where(shifted == 0, 0.5, 0.0))
+        else:
+            pos = np.where(shifted > 0, shifted, 0.0) ** (n - 1) / math.factorial(n - 1)
+        out += (-1) ** m * math.comb(n, m) * pos
+    return out
+
+
+# ------------------------------------------------------------------------- batch
+
+
+def _shift(x: np.ndarray, d: int) -> np.ndarray:
+    """``x[..., n - d]`` with zeros before the start."""
+    if d == 0:
+        return x
+    out = np.zeros_like(x)
+    if d < x.shape[-1]:
+        out[..., d:] = x[..., :-d]
+    return out
+
+
+def box_stage(x: np.ndarray, dt: float, d: int) -> np.ndarray:
+    """One running trapezoid box of ``d`` samples along the last axis (see module doc)."""
+    inc = np.empty_like(x)
+    inc[..., 0] = 0.0
+    inc[..., 1:] = (x[..., 1:] + x[..., :-1]) * (0.5 * dt)
+    return np.cumsum(inc - _shift(inc, d), axis=-1)
+
+
+def bspline_bank(
+    x: np.ndarray, dt: float, filt: BSplineFilter, derivatives: list[int] | tuple[int, ...]
+) -> dict[int, np.ndarray]:
+    """Filter signals by ``s^k h`` for each requested ``k`` (batch).
+
+    Args:
+        x: Signals, shape ``(n_samples,)`` or ``(n_channels, n_samples)``.
+        dt: Sample period [s].
+        filt: The kernel.
+        derivatives: The orders ``k``, each in ``[0, N]``.
+
+    Returns:
+        ``{k: (s^k h) * x}``, each of the shape of ``x``.
+    """
+    x = np.asarray(x, dtype=np.float64)
+    d, lag = filt.samples(dt)
+    n = filt.order
+    for k in derivatives:
+        if not 0 <= k <= n:
+            raise ValueError(f"derivative order must be in [0, {n}], actual value: {k!r}")
+    stages = [x]
+    for _ in range(n - min(derivatives)):
+        stages.append(box_stage(stages[-1], dt, d))
+    out = {}
+    for k in derivatives:
+        y = stages[n - k]
+        for _ in range(k):
+            y = y - _shift(y, d)
+        out[k] = _shift(y, lag)
+    return out
+
+
+# ------------------------------------------------------------------------ online
+
+
+class _Ring:
+    """A fixed-length delay line of floats (``pop`` returns the value ``length`` pushes ago)."""
+
+    __slots__ = ("buf", "i", "length")
+
+    def __init__(self, length: int) -> None:
+        self.length = length
+        self.buf = [0.0] * max(length, 1)
+        self.i = 0
+
+    def push(self, value: float) -> float:
+        if self.length == 0:
+            return value
+        old = self.buf[self.i]
+        self.buf[self.i] = value
+        self.i += 1
+        if self.i == self.length:
+            self.i = 0
+        return old
+
+
+class OnlineBSplineBank:
+    """The recursions of :func:`bspline_bank`, one sample at a time (O(1) per sample).
+
+    Args:
+        n_channels: Number of signals filtered in parallel.
+        dt: Sample period [s].
+        filt: The kernel.
+        derivatives: The orders ``k`` to output, each in ``[0, N]``.
+    """
+
+    def __init__(
+        self, n_channels: int, dt: float, filt: BSplineFilter, derivatives: list[int] | tuple[int, ...]
+    ) -> None:
+        self.d, self.lag = filt.samples(dt)
+        self.dt = dt
+        self.half_dt = 0.5 * dt
+        self.order = filt.order
+        self.derivatives = tuple(derivatives)
+        for k in self.derivatives:
+            if not 0 <= k <= self.order:
+                raise ValueError(f"derivative order must be in [0, {self.order}], actual value: {k!r}")
+        self.n_channels = n_channels
+        self.n_box = self.order - min(self.derivatives)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget all samples (back to ``t = 0``)."""
+        c, d = self.n_channels, self.d
+        self.first = True
+        self.prev = [[0.0] * c for _ in range(self.n_box)]  # stage inputs at n - 1
+        self.acc = [[0.0] * c for _ in range(self.n_box)]  # running box sums
+        self.inc_rings = [[_Ring(d) for _ in range(c)] for _ in range(self.n_box)]
+        self.comb_rings = {
+            k: [[_Ring(d) for _ in range(c)] for _ in range(k)] for k in self.derivatives
+        }
+        self.lag_rings = {k: [_Ring(self.lag) for _ in range(c)] for k in self.derivatives}
+
+    def update(self, x: list[float]) -> dict[int, list[float]]:
+        """Push one sample of every channel; return ``{k: outputs}`` at this sample."""
+        stages = [list(x)]
+        half_dt = self.half_dt
+        for j in range(self.n_box):
+            z = stages[-1]
+            prev, acc, rings = self.prev[j], self.acc[j], self.inc_rings[j]
+            out = [0.0] * len(z)
+            for c, zc in enumerate(z):
+                inc = 0.0 if self.first else (zc + prev[c]) * half_dt
+                prev[c] = zc
+                acc[c] = acc[c] + (inc - rings[c].push(inc))
+                out[c] = acc[c]
+            stages.append(out)
+        self.first = False
+        result = {}
+        for k in self.derivatives:
+            y = stages[self.order - k]
+            for ring_row in self.comb_rings[k]:
+                y = [yc - ring.push(yc) for yc, ring in zip(y, ring_row, strict=True)]
+            result[k] = [ring.push(yc) for yc, ring in zip(y, self.lag_rings[k], strict=True)]
+        return result
