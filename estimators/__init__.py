@@ -1,5 +1,38 @@
 """Switch-agnostic estimators of impulsive plants (numpy/scipy only, no Gymnasium).
 
-The annihilation estimator of the seed paper arrives with its own release; this package
-is the layer the envs and agents build on.
+The annihilation method of the seed paper: multiply the model (8) by modulating
+functions that vanish at 0, convolve with compactly supported filters shorter than the
+dwell time, move every derivative onto the filters (eq. 22-24), and solve the resulting
+pencil (eq. 26-28, 41-42) for the unknown coefficients, without knowing the switching
+instants or the impulse sizes.
 """
+
+from .annihilation import (
+    AnnihilationEstimator,
+    Estimate,
+    EstimatorConfig,
+    EstimatorInputError,
+    RunResult,
+)
+from .filters import BSplineFilter, FilterDesignError, OnlineBSplineBank, bspline_bank
+from .model import ModelDescription, Term
+from .modulating import ModulatingFunction
+from .presets import MODELS, make_estimator, model_description
+
+__all__ = [
+    "MODELS",
+    "AnnihilationEstimator",
+    "BSplineFilter",
+    "Estimate",
+    "EstimatorConfig",
+    "EstimatorInputError",
+    "FilterDesignError",
+    "ModelDescription",
+    "ModulatingFunction",
+    "OnlineBSplineBank",
+    "RunResult",
+    "Term",
+    "bspline_bank",
+    "make_estimator",
+    "model_description",
+]

@@ -99,7 +99,9 @@ class BSplineFilter:
                 )
             out.append(int(n))
         if out[0] < 1:
-            raise FilterDesignError(f"knot must span at least one sample, actual value: {self.knot!r}")
+            raise FilterDesignError(
+                f"knot must span at least one sample, actual value: {self.knot!r}"
+            )
         return out[0], out[1]
 
     def kernel(self, t: np.ndarray, k: int = 0) -> np.ndarray:
@@ -135,28 +137,101 @@ def _box_power(t: np.ndarray, n: int, width: float) -> np.ndarray:
 # ------------------------------------------------------------------------- batch
 
 
-def _shift(x: np.ndarray, d: int) -> np.ndarray:
-    """``x[..., n - d]`` with zeros before the start."""
-    if d == 0:
-        return x
-    out = np.zeros_like(x)
-    if d < x.shape[-1]:
-        out[..., d:] = x[..., :-d]
-    return out
+class DelayLine:
+    """The last ``length`` columns of a ``(channels, n)`` stream: delays across chunks."""
+
+    def __init__(self, channels: int, length: int) -> None:
+        self.buf = np.zeros((channels, length))
+
+    def delayed(self, x: np.ndarray) -> np.ndarray:
+        """``x`` delayed by ``length`` samples (zeros before the start); update the buffer."""
+        length = self.buf.shape[1]
+        if length == 0:
+            return x
+        full = np.concatenate([self.buf, x], axis=1)
+        self.buf = full[:, -length:].copy()
+        return full[:, : x.shape[1]]
 
 
-def box_stage(x: np.ndarray, dt: float, d: int) -> np.ndarray:
-    """One running trapezoid box of ``d`` samples along the last axis (see module doc)."""
-    inc = np.empty_like(x)
-    inc[..., 0] = 0.0
-    inc[..., 1:] = (x[..., 1:] + x[..., :-1]) * (0.5 * dt)
-    return np.cumsum(inc - _shift(inc, d), axis=-1)
+class BSplineBank:
+    """The filters ``s^k h`` applied to a stream of chunks, vectorised over samples.
+
+    The state (box sums, last inputs, delay lines) is carried from chunk to chunk, so any
+    chunking gives the same bits as one call; the arithmetic is the one of the module
+    docstring, in the same order as :class:`OnlineBSplineBank`.
+
+    Args:
+        n_channels: Number of signals filtered in parallel.
+        dt: Sample period [s].
+        filt: The kernel.
+        derivatives: The orders ``k`` to output, each in ``[0, N]``.
+    """
+
+    def __init__(
+        self,
+        n_channels: int,
+        dt: float,
+        filt: BSplineFilter,
+        derivatives: list[int] | tuple[int, ...],
+    ) -> None:
+        self.d, self.lag = filt.samples(dt)
+        self.dt = float(dt)
+        self.order = filt.order
+        self.derivatives = tuple(derivatives)
+        for k in self.derivatives:
+            if not 0 <= k <= self.order:
+                raise FilterDesignError(
+                    f"derivative order must be in [0, {self.order}], actual value: {k!r}"
+                )
+        self.n_channels = n_channels
+        self.n_box = self.order - min(self.derivatives)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget all samples (back to ``t = 0``)."""
+        c, d = self.n_channels, self.d
+        self.started = False
+        self.prev = [np.zeros(c) for _ in range(self.n_box)]
+        self.acc = [np.zeros(c) for _ in range(self.n_box)]
+        self.inc_lines = [DelayLine(c, d) for _ in range(self.n_box)]
+        self.comb_lines = {k: [DelayLine(c, d) for _ in range(k)] for k in self.derivatives}
+        self.lag_lines = {k: DelayLine(c, self.lag) for k in self.derivatives}
+
+    def _box(self, j: int, x: np.ndarray) -> np.ndarray:
+        inc = np.empty_like(x)
+        inc[:, 1:] = (x[:, 1:] + x[:, :-1]) * (0.5 * self.dt)
+        inc[:, 0] = (x[:, 0] + self.prev[j]) * (0.5 * self.dt) if self.started else 0.0
+        self.prev[j] = x[:, -1].copy()
+        diff = inc - self.inc_lines[j].delayed(inc)
+        diff[:, 0] += self.acc[j]
+        out = np.cumsum(diff, axis=1)
+        self.acc[j] = out[:, -1].copy()
+        return out
+
+    def process(self, x: np.ndarray) -> dict[int, np.ndarray]:
+        """Filter one chunk ``(n_channels, n)``; return ``{k: (s^k h) * x}`` on it."""
+        x = np.asarray(x, dtype=np.float64)
+        if x.ndim != 2 or x.shape[0] != self.n_channels or x.shape[1] == 0:
+            raise ValueError(
+                f"x must have shape ({self.n_channels}, n >= 1), actual shape: {x.shape}"
+            )
+        stages = [x]
+        for j in range(self.n_box):
+            stages.append(self._box(j, stages[-1]))
+        self.started = True
+        out = {}
+        for k in self.derivatives:
+            y = stages[self.order - k]
+            for line in self.comb_lines[k]:
+                y = y - line.delayed(y)
+            out[k] = self.lag_lines[k].delayed(y)
+        return out
 
 
 def bspline_bank(
     x: np.ndarray, dt: float, filt: BSplineFilter, derivatives: list[int] | tuple[int, ...]
 ) -> dict[int, np.ndarray]:
-    """Filter signals by ``s^k h`` for each requested ``k`` (batch).
+    """Filter whole signals by ``s^k h`` for each requested ``k`` (batch).
 
     Args:
         x: Signals, shape ``(n_samples,)`` or ``(n_channels, n_samples)``.
@@ -168,21 +243,10 @@ def bspline_bank(
         ``{k: (s^k h) * x}``, each of the shape of ``x``.
     """
     x = np.asarray(x, dtype=np.float64)
-    d, lag = filt.samples(dt)
-    n = filt.order
-    for k in derivatives:
-        if not 0 <= k <= n:
-            raise ValueError(f"derivative order must be in [0, {n}], actual value: {k!r}")
-    stages = [x]
-    for _ in range(n - min(derivatives)):
-        stages.append(box_stage(stages[-1], dt, d))
-    out = {}
-    for k in derivatives:
-        y = stages[n - k]
-        for _ in range(k):
-            y = y - _shift(y, d)
-        out[k] = _shift(y, lag)
-    return out
+    flat = x.ndim == 1
+    x2 = x[None] if flat else x
+    out = BSplineBank(x2.shape[0], dt, filt, derivatives).process(x2)
+    return {k: v[0] if flat else v for k, v in out.items()}
 
 
 # ------------------------------------------------------------------------ online
@@ -220,7 +284,11 @@ class OnlineBSplineBank:
     """
 
     def __init__(
-        self, n_channels: int, dt: float, filt: BSplineFilter, derivatives: list[int] | tuple[int, ...]
+        self,
+        n_channels: int,
+        dt: float,
+        filt: BSplineFilter,
+        derivatives: list[int] | tuple[int, ...],
     ) -> None:
         self.d, self.lag = filt.samples(dt)
         self.dt = dt
@@ -229,7 +297,9 @@ class OnlineBSplineBank:
         self.derivatives = tuple(derivatives)
         for k in self.derivatives:
             if not 0 <= k <= self.order:
-                raise ValueError(f"derivative order must be in [0, {self.order}], actual value: {k!r}")
+                raise FilterDesignError(
+                    f"derivative order must be in [0, {self.order}], actual value: {k!r}"
+                )
         self.n_channels = n_channels
         self.n_box = self.order - min(self.derivatives)
         self.reset()

@@ -45,6 +45,7 @@ class ModulatingFunction:
         self.omega = float(omega)
         self.coeffs = coeffs
         self.name = name
+        self._cache: dict[int, tuple[float, list[tuple[int, float, float]]]] = {}
 
     @property
     def degree(self) -> int:
@@ -90,14 +91,24 @@ class ModulatingFunction:
     def __call__(self, t: np.ndarray | float, m: int = 0) -> np.ndarray:
         """``alpha^{(m)}(t)``, exact, for ``t`` of any shape [s]."""
         t = np.asarray(t, dtype=np.float64)
-        c = self.derivative_coeffs(m)
-        k = np.arange(-self.degree, self.degree + 1)
+        if m not in self._cache:
+            c = self.derivative_coeffs(m)[self.degree :]
+            self._cache[m] = (
+                float(c[0].real),
+                [
+                    (j, float(2 * c[j].real), float(-2 * c[j].imag))
+                    for j in range(1, self.degree + 1)
+                ],
+            )
+        const, harmonics = self._cache[m]
         # Real part of sum_k c_k e^{i k w t}: pair k and -k.
-        out = np.full(t.shape, c[self.degree].real)
-        for j in range(1, self.degree + 1):
-            ck = c[self.degree + j]
-            phase = k[self.degree + j] * self.omega * t
-            out = out + 2.0 * (ck.real * np.cos(phase) - ck.imag * np.sin(phase))
+        out = np.full(t.shape, const)
+        for j, cos_c, sin_c in harmonics:
+            phase = (j * self.omega) * t
+            if cos_c:
+                out = out + cos_c * np.cos(phase)
+            if sin_c:
+                out = out + sin_c * np.sin(phase)
         return out
 
     def vanishing_order(self, tol: float = 1e-12) -> int:
@@ -126,3 +137,78 @@ class ModulatingFunction:
 
     def __repr__(self) -> str:
         return f"ModulatingFunction({self.name})"
+
+
+class SmoothStep:
+    r"""A smooth step from 0 to 1 over ``[0, rise]``, then ``1``: no blind spot after it.
+
+    ``alpha(t) = S(t / rise)`` with the polynomial smoothstep of order ``n``,
+
+    .. math::
+
+        S(x) = x^{n+1} \sum_{k=0}^{n} \binom{n+k}{k} \binom{2n+1}{n-k} (-x)^k ,
+
+    whose derivatives of orders ``1..n`` vanish at both ends and of orders ``0..n`` at
+    ``x = 0``: ``alpha`` is ``C^n``, annihilates initial conditions of order ``<= n``
+    (eq. 6), and equals 1 after ``rise`` so no switch is hidden by a zero of ``alpha``.
+
+    Args:
+        rise: Rise time [s] > 0.
+        n: Smoothness order >= 0.
+        times: Optional factor, a :class:`ModulatingFunction` multiplying the step.
+    """
+
+    def __init__(self, rise: float, n: int, times: ModulatingFunction | None = None) -> None:
+        if not (0 < rise < math.inf):
+            raise ValueError(f"rise must be finite and > 0 [s], actual value: {rise!r}")
+        if n < 0:
+            raise ValueError(f"n must be >= 0, actual value: {n!r}")
+        self.rise = float(rise)
+        self.n = int(n)
+        self.times = times
+        coeffs = np.zeros(2 * n + 2)
+        for k in range(n + 1):
+            coeffs[n + 1 + k] = math.comb(n + k, k) * math.comb(2 * n + 1, n - k) * (-1) ** k
+        self.poly = np.polynomial.Polynomial(coeffs)
+        self._cache: dict[int, np.ndarray] = {}
+        self.name = f"step_{n}({rise:g} s)" + (f" * {times.name}" if times else "")
+
+    def _coeffs(self, m: int) -> np.ndarray:
+        """Ascending coefficients of ``d^m/dt^m S(t / rise)`` in powers of ``t / rise``."""
+        if m not in self._cache:
+            self._cache[m] = self.poly.deriv(m).coef / self.rise**m if m else self.poly.coef
+        return self._cache[m]
+
+    def _step(self, t: np.ndarray, m: int) -> np.ndarray:
+        # Right-continuous: at t = 0 the derivatives are the limits from the right.
+        x = t / self.rise
+        c = self._coeffs(m)
+        xc = np.clip(x, 0.0, 1.0)
+        val = np.full(x.shape, c[-1])
+        for ci in c[-2::-1]:  # Horner
+            val = val * xc + ci
+        if m == 0:
+            return np.where(x >= 1, 1.0, np.where(x <= 0, 0.0, val))
+        return np.where((x >= 0) & (x < 1), val, 0.0)
+
+    def __call__(self, t: np.ndarray | float, m: int = 0) -> np.ndarray:
+        """``alpha^{(m)}(t)``, exact (Leibniz rule for the product with ``times``)."""
+        t = np.asarray(t, dtype=np.float64)
+        if self.times is None:
+            return self._step(t, m)
+        out = np.zeros(t.shape)
+        for i in range(m + 1):
+            out = out + math.comb(m, i) * self._step(t, i) * self.times(t, m - i)
+        return out
+
+    def vanishing_order(self, tol: float = 1e-12) -> int:
+        """The number of leading derivatives that vanish at ``t = 0``."""
+        i = 0
+        while i < 64 and abs(float(self(0.0, i))) <= tol:
+            i += 1
+        return i
+
+    check_annihilates = ModulatingFunction.check_annihilates
+
+    def __repr__(self) -> str:
+        return f"SmoothStep({self.name})"

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import click
 
+from .estimate import estimate
 from .list_cmd import list_cmd
 from .simulate import simulate
 
@@ -15,6 +16,7 @@ def cli() -> None:
 
 
 cli.add_command(list_cmd)
+cli.add_command(estimate)
 cli.add_command(simulate)
 
 

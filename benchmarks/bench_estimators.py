@@ -1,0 +1,147 @@
+"""Accuracy and speed of the preset annihilation estimators on the envs' plants.
+
+For each plant: noise-free data from the exact simulator, then 20 noise seeds at the
+seed paper's noise levels; prints the median and 90th-percentile relative error of the
+final estimate, the median time after which the running estimate stays within 2 % of
+the truth, and the batch and online throughput. Run: ``python benchmarks/bench_estimators.py``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+
+import gymnasium as gym
+import numpy as np
+
+import impulsive_gym.envs  # noqa: F401  (registers the ids)
+from impulsive_gym.estimators import make_estimator
+
+# plant: (env id, estimator model, unknown, true value, dt [s], duration [s], noise kind,
+#         noise level as a fraction of max|y|, reset options, input)
+CASES = {
+    "thermostat": (
+        "impulsive/Thermostat-v0",
+        "a",
+        1.3,
+        0.02,
+        60.0,
+        "gaussian",
+        0.03,
+        {"y0": 2.5, "q0": 1},
+        None,
+    ),
+    "bouncing-ball": (
+        "impulsive/BouncingBall-v0",
+        "g",
+        9.81,
+        0.02,
+        3.5,
+        "gaussian",
+        0.03,
+        {"y0": 2.0},
+        None,
+    ),
+    "rocking-block": (
+        "impulsive/RockingBlock-v0",
+        "p2",
+        4.0,
+        0.005,
+        3.0,
+        "gaussian",
+        0.03,
+        {"theta0": 0.15},
+        None,
+    ),
+    "friction-pendulum": (
+        "impulsive/FrictionPendulum-v0",
+        "a0",
+        0.2,
+        0.02,
+        60.0,
+        "uniform",
+        0.04,
+        {"y0": 0.5},
+        lambda t: 0.12 * math.sin(0.2 * t) * math.cos(0.1 * t),
+    ),
+}
+
+
+def simulate(model: str, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Noise-free samples ``(t, y, u)`` of a plant (``u[k]`` held over ``[t_k, t_k+1)``).
+
+    The seed draws the thermostat's switching thresholds (the mechanical plants start
+    from the fixed state of ``CASES``).
+    """
+    env_id, _, _, dt, duration, _, _, options, policy = CASES[model]
+    env = gym.make(env_id, dt=dt, max_episode_steps=None)
+    u_max = getattr(env.unwrapped, "u_max", 1.0)
+    _, info = env.reset(seed=seed, options=options)
+    t, y, u = [0.0], [info["y_true"]], []
+    for k in range(round(duration / dt)):
+        if model == "thermostat":
+            a = 0  # no request: the automaton switches at its drawn thresholds
+        else:
+            a = np.array([0.0 if policy is None else policy(k * dt) / u_max])
+        _, _, terminated, _, info = env.step(a)
+        u.append(info["input"])
+        t.append(info["t"])
+        y.append(info["y_true"])
+        if terminated:
+            break
+    u.append(u[-1])
+    return np.array(t), np.array(y), np.array(u, dtype=float)
+
+
+def time_to_2pct(t: np.ndarray, est: np.ndarray, truth: float) -> float:
+    """First time after which the running estimate stays within 2 % of the truth [s]."""
+    bad = ~(np.abs(est / truth - 1) <= 0.02)
+    if bad[-1]:
+        return math.inf
+    idx = np.flatnonzero(bad)
+    return float(t[idx[-1] + 1]) if len(idx) else float(t[0])
+
+
+def main() -> None:
+    """Print the accuracy table and the throughput."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, default=20)
+    args = parser.parse_args()
+    print(
+        f"{'plant':18s} {'noise':>14s} {'noise-free':>11s} {'median':>8s} {'p90':>8s} "
+        f"{'t->2% [s]':>10s} {'batch [samples/s]':>18s}"
+    )
+    for model, (_, name, truth, dt, _, kind, level, _, _) in CASES.items():
+        t, y, u = simulate(model)
+        clean = make_estimator(model, dt).run(t, y, u).final.params[name] / truth - 1
+        errors, times = [], []
+        for seed in range(args.seeds):
+            t, y, u = simulate(model, seed)
+            scale = level * np.max(np.abs(y))
+            std = scale if kind == "gaussian" else scale / math.sqrt(3)
+            rng = np.random.default_rng(seed)
+            noise = (
+                rng.normal(0, std, len(y))
+                if kind == "gaussian"
+                else rng.uniform(-scale, scale, len(y))
+            )
+            r = make_estimator(model, dt).run(t, y + noise, u, every=5)
+            errors.append(abs(r.final.params[name] / truth - 1))
+            times.append(time_to_2pct(t, r.params[name], truth))
+        reps = max(1, int(2e6 // len(t)))
+        tt = np.arange(len(t) * reps) * dt
+        yy, uu = np.tile(y, reps), np.tile(u, reps)
+        est = make_estimator(model, dt)
+        start = time.perf_counter()
+        est.run(tt, yy, uu, every=len(tt))
+        rate = len(tt) / (time.perf_counter() - start)
+        label = f"{kind} {100 * level:g}%"
+        print(
+            f"{model:18s} {label:>14s} {clean:11.2e} {100 * np.median(errors):7.2f}% "
+            f"{100 * np.percentile(errors, 90):7.2f}% {np.median(times):10.2f} {rate:18.3g}"
+        )
+
+
+if __name__ == "__main__":
+    main()

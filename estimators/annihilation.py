@@ -1,0 +1,630 @@
+r"""The switch-agnostic annihilation estimator (seed Sec. 2-4), online and batch.
+
+Notation (seed eq. 8, 13, 14, 22-27). For a model with terms ``c_l g_l^{(n_l)}``, two
+modulating functions ``alpha_j`` (``j = 1, 2``) whose derivatives of order ``< n`` vanish
+at 0 and ``R`` filter rows ``h_r = s^{e_r} e^{-s tau_r} ((1 - e^{-sT})/s)^N`` whose support
+is shorter than the smallest dwell time, the reversed Leibniz rule (eq. 4, 22-23)
+
+.. math::
+
+    h_r * (\alpha_j g^{(n_l)}) = \sum_{m=0}^{n_l} (-1)^m \binom{n_l}{m}
+        h_r^{(n_l - m)} * (\alpha_j^{(m)} g)
+
+builds, from the data alone and without differentiating it, the ``R x 2`` matrices
+``E_l(t)``; grouping the terms by coefficient gives ``Q_0`` (the known terms) and ``Q_p``
+(the terms of unknown ``theta_p``). By eq. (14) the pencil
+
+.. math::
+
+    P(\theta, t) = Q_0(t) + \sum_p \theta_p Q_p(t)
+        = \sum_k b_k h_r(t - t_k) \, [\alpha_1(t_k), \alpha_2(t_k)]
+
+vanishes when no impulse lies in the window and has rank one when one does (eq. 26-27;
+``xi = (alpha_2(t_k), -alpha_1(t_k))`` spans its kernel, ``zeta = alpha_1(t_k) /
+alpha_2(t_k)`` of eq. 15 is the ratio of its columns). Hence every ``2 x 2`` minor of
+``P`` vanishes at the true ``theta`` *whether or not* a switch is in the window (eq. 28):
+
+.. math::
+
+    \det P_{r_1 r_2}(\theta, t) = \sum_{p \le q} \tilde\theta_p \tilde\theta_q
+        D^{r_1 r_2}_{pq}(t) = 0, \qquad \tilde\theta = (1, \theta_1, \dots),
+
+linear in the redundant vector of monomials ``tilde theta_p tilde theta_q`` (eq. 41-42).
+The running estimate minimises ``sum_t sum_minors det^2``, i.e. ``phi^T G phi`` with
+``phi`` the monomials and ``G = sum v v^T`` accumulated in O(1) per sample. One unknown:
+the exact minimiser of the quartic (a cubic's real roots). Several: the linear least
+squares in the redundant vector, then Gauss-Newton on the quartic. The pointwise
+generalized eigenvalues of the square pencil (eq. 26; rows ``e = 0``), chosen by the
+smallest singular value of the rectangular one (rows ``e = 0, 1``; end of Sec. 4.4),
+and ``zeta``, ``gamma`` are kept as diagnostics.
+
+Shapes: a chunk of ``n`` samples gives ``Q`` of shape ``(P + 1, R, 2, n)`` and ``G`` of
+shape ``(M, M)`` with ``M = (P + 1)(P + 2) / 2`` monomials. Times are ``t_n = t_0 + n dt``
+with ``t_0 = 0`` (the origin the modulating functions refer to).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+from collections.abc import Mapping
+
+import numpy as np
+
+from .filters import BSplineBank, BSplineFilter, DelayLine, FilterDesignError
+from .model import ModelDescription
+from .modulating import ModulatingFunction
+
+CHUNK = 16384  # samples per block of the batch path (bounds its memory)
+
+
+class EstimatorInputError(ValueError):
+    """Bad data given to an estimator (non-uniform time, wrong shapes, ...)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class EstimatorConfig:
+    """Filters and modulating functions of one estimator.
+
+    Attributes:
+        filt: The base kernel ``((1 - e^{-sT})/s)^N`` (its own delay is ignored).
+        row_delays: Delays ``tau_r`` [s] of the filter rows (two for the square pencil).
+        extra: Extra derivative orders ``e`` of the rows; rows are all pairs
+            ``(e, tau)``, the ``e = 0`` ones forming the square pencil.
+        alphas: The two modulating functions.
+    """
+
+    filt: BSplineFilter
+    row_delays: tuple[float, ...]
+    extra: tuple[int, ...]
+    alphas: tuple[ModulatingFunction, ModulatingFunction]
+
+    @property
+    def support(self) -> float:
+        """Longest row support, ``max(tau) + N T`` [s]."""
+        return max(self.row_delays) + self.filt.order * self.filt.knot
+
+    @property
+    def rows(self) -> tuple[tuple[int, float], ...]:
+        """The filter rows ``(e, tau)``."""
+        return tuple((e, tau) for e in self.extra for tau in self.row_delays)
+
+
+@dataclasses.dataclass(frozen=True)
+class Estimate:
+    """The running estimate after some samples.
+
+    Attributes:
+        params: Estimated unknowns ``{name: value}`` (NaN before any information).
+        identifiable: Whether the accumulated equations pin the unknowns down (relative
+            standard error below ``identifiable_rtol``).
+        rel_stderr: Relative standard error of each unknown from the least squares.
+        gamma: ``||P(theta_hat, t)||_F`` at the last sample: zero when no switch lies in
+            the window (the loss of identifiability of ``zeta``, cf. eq. 25).
+        zeta: ``alpha_1(t_k) / alpha_2(t_k)`` of the switch in the window (eq. 15), NaN
+            when ``gamma`` is zero.
+        n_samples: Samples processed.
+        n_missing: NaN samples replaced by the previous value.
+    """
+
+    params: dict[str, float]
+    identifiable: bool
+    rel_stderr: dict[str, float]
+    gamma: float
+    zeta: float
+    n_samples: int
+    n_missing: int = 0
+
+
+@dataclasses.dataclass
+class RunResult:
+    """What :meth:`AnnihilationEstimator.run` returns.
+
+    Attributes:
+        t: Sample times [s], shape ``(n,)``.
+        params: Running estimate of each unknown, shape ``(n,)`` each.
+        pointwise: Pointwise generalized eigenvalue (one unknown only), shape ``(n,)``.
+        gamma: ``||P(theta_final, t)||_F``, shape ``(n,)``.
+        zeta: Switching function estimate, shape ``(n,)``.
+        final: The estimate after the last sample.
+    """
+
+    t: np.ndarray
+    params: dict[str, np.ndarray]
+    pointwise: np.ndarray | None
+    gamma: np.ndarray
+    zeta: np.ndarray
+    final: Estimate
+
+
+# ----------------------------------------------------------------------- the core
+
+
+class AnnihilationCore:
+    """Chunked evaluation of the pencil and of the least-squares accumulator.
+
+    The state carried between chunks (box sums, delay lines, ``G``) makes processing in
+    chunks give the same numbers as one call; a chunk of one sample is the online update.
+
+    Args:
+        model: The class-(8) model.
+        config: Filters and modulating functions.
+        dt: Sample period [s].
+        known: Values of some of the model's unknowns, which then count as known.
+    """
+
+    def __init__(
+        self,
+        model: ModelDescription,
+        config: EstimatorConfig,
+        dt: float,
+        known: Mapping[str, float] | None = None,
+    ) -> None:
+        known = dict(known or {})
+        for name in known:
+            if name not in model.unknowns:
+                raise ValueError(
+                    f"known names an unknown the model does not have: {name!r}; "
+                    f"its unknowns are {list(model.unknowns)}"
+                )
+        self.model = model
+        self.config = config
+        self.dt = float(dt)
+        self.known = known
+        self.unknowns = tuple(n for n in model.unknowns if n not in known)
+        if not self.unknowns:
+            raise ValueError("every unknown was given as known: nothing to estimate")
+        n = model.order
+        filt = config.filt
+        if filt.order < n + max(config.extra):
+            raise FilterDesignError(
+                f"filter order N must be >= model order + extra derivative = "
+                f"{n + max(config.extra)} for a causal realisation (eq. 24), "
+                f"actual value: {filt.order}"
+            )
+        for alpha in config.alphas:
+            alpha.check_annihilates(n)
+        self.D, _ = filt.samples(self.dt)
+        self.lags = [
+            BSplineFilter(1, filt.knot, tau).samples(self.dt)[1] for tau in config.row_delays
+        ]
+        # Signals: alpha_j^{(m)} g_label for every label, j, and m <= its max order.
+        self.signals = [
+            (label, j, m)
+            for label in model.labels
+            for j in range(2)
+            for m in range(model.max_order(label) + 1)
+        ]
+        self.sig_index = {s: i for i, s in enumerate(self.signals)}
+        self.kmax = n + max(config.extra)
+        self.n_box = filt.order
+        # Combination weights: Q[p, r, j] = sum of w * lagged bank[k][signal].
+        groups = ["__known__", *self.unknowns]
+        self.n_groups = len(groups)
+        self.rows = config.rows
+        self.combos: list[tuple[int, int, int, int, int, int, float]] = []
+        for term in model.terms:
+            if isinstance(term.coef, str) and term.coef not in known:
+                p, scale = groups.index(term.coef), 1.0
+            else:
+                p = 0
+                scale = known[term.coef] if isinstance(term.coef, str) else float(term.coef)
+            for r, (e, tau) in enumerate(self.rows):
+                lag_i = config.row_delays.index(tau)
+                for j in range(2):
+                    for m in range(term.order + 1):
+                        w = scale * (-1) ** m * math.comb(term.order, m)
+                        k = e + term.order - m
+                        s = self.sig_index[(term.label, j, m)]
+                        self.combos.append((p, r, j, k, lag_i, s, w))
+        # Monomials tilde_theta_p tilde_theta_q, p <= q, and the minors (r1, r2).
+        self.monomials = [(p, q) for p in range(self.n_groups) for q in range(p, self.n_groups)]
+        # The least squares uses the minors of the square pencil's rows (e = 0): the
+        # derivative rows amplify the noise (measured: 5x the error at 3 % noise); they
+        # serve the choice of the pointwise eigenvalue (rectangular pencil) only.
+        square = [r for r, (e, _) in enumerate(self.rows) if e == 0]
+        self.minors = list(itertools.combinations(square, 2))
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to ``t = 0``, no samples."""
+        n_sig = len(self.signals)
+        self.n = 0
+        self.bank = BSplineBank(n_sig, self.dt, self.config.filt, tuple(range(self.kmax + 1)))
+        self.lag_lines = {
+            (k, i): DelayLine(n_sig, lag)
+            for k in range(self.kmax + 1)
+            for i, lag in enumerate(self.lags)
+        }
+        m = len(self.monomials)
+        self.G = np.zeros((m, m))
+        self.last_y = math.nan
+        self.last_u = 0.0
+        self.n_missing = 0
+
+    # ------------------------------------------------------------------ pieces
+
+    def _signals(self, t: np.ndarray, u: np.ndarray, y: np.ndarray) -> np.ndarray:
+        alphas = self.config.alphas
+        g = {
+            label: np.asarray(self.model.g_of(label)(u, y), dtype=np.float64)
+            for label in self.model.labels
+        }
+        out = np.empty((len(self.signals), len(t)))
+        for i, (label, j, m) in enumerate(self.signals):
+            out[i] = alphas[j](t, m) * g[label]
+        return out
+
+    def process(self, t: np.ndarray, y: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Advance over one chunk.
+
+        Args:
+            t: Sample times [s], shape ``(n,)``, continuing the grid.
+            y: Measured output, shape ``(n,)`` (NaN: replaced by the previous value).
+            u: Input, shape ``(n,)``.
+
+        Returns:
+            ``Q`` of shape ``(P + 1, R, 2, n)`` and the running ``G``, shape ``(n, M, M)``.
+        """
+        y = np.array(y, dtype=np.float64)
+        u = np.array(u, dtype=np.float64)
+        for arr, last, name in ((y, "last_y", "y"), (u, "last_u", "u")):
+            bad = ~np.isfinite(arr)
+            if bad.any():
+                if name == "y":
+                    self.n_missing += int(bad.sum())
+                # zero-order hold of the last good sample (0 before the first one)
+                idx = np.where(~bad, np.arange(len(arr)), -1)
+                np.maximum.accumulate(idx, out=idx)
+                prev = getattr(self, last)
+                arr[:] = np.where(
+                    idx >= 0, arr[np.maximum(idx, 0)], 0.0 if math.isnan(prev) else prev
+                )
+            setattr(self, last, float(arr[-1]))
+        filtered = self.bank.process(self._signals(t, u, y))
+        bank = {
+            (k, i): self.lag_lines[(k, i)].delayed(z)
+            for k, z in filtered.items()
+            for i in range(len(self.lags))
+        }
+        n = len(t)
+        Q = np.zeros((self.n_groups, len(self.rows), 2, n))
+        for p, r, j, k, lag_i, s, w in self.combos:
+            Q[p, r, j] += w * bank[(k, lag_i)][s]
+        V = self._minor_coeffs(Q)  # (n_minors, M, n)
+        inc = np.einsum("aip,ajp->pij", V, V)
+        inc[0] += self.G
+        G = np.cumsum(inc, axis=0)
+        self.G = G[-1].copy()
+        self.n += n
+        return Q, G
+
+    def _minor_coeffs(self, Q: np.ndarray) -> np.ndarray:
+        """Coefficients ``D_pq`` of every minor's determinant in the monomials."""
+        out = np.empty((len(self.minors), len(self.monomials), Q.shape[-1]))
+        for a, (r1, r2) in enumerate(self.minors):
+            for b, (p, q) in enumerate(self.monomials):
+                if p == q:
+                    out[a, b] = Q[p, r1, 0] * Q[p, r2, 1] - Q[p, r1, 1] * Q[p, r2, 0]
+                else:
+                    out[a, b] = (
+                        Q[p, r1, 0] * Q[q, r2, 1]
+                        + Q[q, r1, 0] * Q[p, r2, 1]
+                        - Q[p, r1, 1] * Q[q, r2, 0]
+                        - Q[q, r1, 1] * Q[p, r2, 0]
+                    )
+        return out
+
+
+# ----------------------------------------------------------------------- solvers
+
+
+def _monomial_jacobian(
+    theta: np.ndarray, monomials: list[tuple[int, int]]
+) -> tuple[np.ndarray, np.ndarray]:
+    """``phi(theta)`` and ``d phi / d theta`` for a stack ``theta`` of shape ``(n, P)``."""
+    n, n_p = theta.shape
+    tt = np.concatenate([np.ones((n, 1)), theta], axis=1)
+    phi = np.stack([tt[:, p] * tt[:, q] for p, q in monomials], axis=1)
+    jac = np.zeros((n, len(monomials), n_p))
+    for b, (p, q) in enumerate(monomials):
+        if p > 0:
+            jac[:, b, p - 1] += tt[:, q]
+        if q > 0:
+            jac[:, b, q - 1] += tt[:, p]
+    return phi, jac
+
+
+def solve_accumulator(
+    G: np.ndarray, monomials: list[tuple[int, int]], n_unknowns: int, iterations: int = 8
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Minimise ``phi(theta)^T G phi(theta)`` for a stack of accumulators.
+
+    One unknown: the exact global minimiser of the quartic (real roots of its derivative,
+    a cubic, as eigenvalues of its companion matrix). Several: the linear least squares in
+    the redundant vector of monomials (eq. 42), then Gauss-Newton on the quartic.
+
+    Args:
+        G: Accumulators, shape ``(n, M, M)``.
+        monomials: The monomial index pairs, ``(0, 0)`` first.
+        n_unknowns: ``P``.
+        iterations: Gauss-Newton iterations (several unknowns).
+
+    Returns:
+        ``theta`` ``(n, P)`` (NaN where ``G`` holds no information), the objective ``f``
+        ``(n,)`` and the Gauss-Newton normal matrix ``J^T G J`` ``(n, P, P)``.
+    """
+    n = G.shape[0]
+    theta = np.full((n, n_unknowns), np.nan)
+    scale = np.abs(G).max(axis=(1, 2))
+    ok = np.isfinite(scale) & (scale > 0)
+    if n_unknowns == 1 and ok.any():
+        g = G[ok] / scale[ok, None, None]
+        g00, g01, g02 = g[:, 0, 0], g[:, 0, 1], g[:, 0, 2]
+        g11, g12, g22 = g[:, 1, 1], g[:, 1, 2], g[:, 2, 2]
+        # f = g00 + 2 g01 a + (2 g02 + g11) a^2 + 2 g12 a^3 + g22 a^4; f'/4 is monic below.
+        good = g22 > 1e-300
+        c2 = np.where(good, 1.5 * g12 / np.where(good, g22, 1.0), 0.0)
+        c1 = np.where(good, 0.5 * (2 * g02 + g11) / np.where(good, g22, 1.0), 0.0)
+        c0 = np.where(good, 0.5 * g01 / np.where(good, g22, 1.0), 0.0)
+        comp = np.zeros((len(g), 3, 3))
+        comp[:, 0, :] = -np.stack([c2, c1, c0], axis=1)
+        comp[:, 1, 0] = 1.0
+        comp[:, 2, 1] = 1.0
+        roots = np.linalg.eigvals(comp)
+        real = roots.real
+        is_real = np.abs(roots.imag) <= 1e-7 * np.maximum(1.0, np.abs(real))
+        vals = g00[:, None] + real * (
+            2 * g01[:, None]
+            + real * ((2 * g02 + g11)[:, None] + real * (2 * g12[:, None] + real * g22[:, None]))
+        )
+        vals = np.where(is_real, vals, np.inf)
+        pick = np.argmin(vals, axis=1)
+        a = real[np.arange(len(g)), pick]
+        a = np.where(good, a, np.nan)
+        theta[ok, 0] = a
+    elif ok.any():
+        g = G[ok] / scale[ok, None, None]
+        # Linear least squares with phi_00 = 1 fixed (the redundant vector of eq. 42).
+        rest = np.arange(1, g.shape[1])
+        g_rr = g[:, rest][:, :, rest]
+        g_r0 = g[:, rest, 0]
+        try:
+            x = np.linalg.solve(g_rr, -g_r0[..., None])[..., 0]
+        except np.linalg.LinAlgError:
+            x = np.stack(
+                [np.linalg.lstsq(a, -b, rcond=None)[0] for a, b in zip(g_rr, g_r0, strict=True)]
+            )
+        idx = [monomials.index((0, p + 1)) - 1 for p in range(n_unknowns)]
+        th = x[:, idx]
+        for _ in range(iterations):
+            phi, jac = _monomial_jacobian(th, monomials)
+            grad = np.einsum("nbp,nbc,nc->np", jac, g, phi)
+            hess = np.einsum("nbp,nbc,ncq->npq", jac, g, jac)
+            try:
+                step = np.linalg.solve(hess, grad[..., None])[..., 0]
+            except np.linalg.LinAlgError:
+                break
+            th = th - step
+        theta[ok] = th
+    phi, jac = _monomial_jacobian(np.nan_to_num(theta), monomials)
+    f = np.einsum("nb,nbc,nc->n", phi, G, phi)
+    normal = np.einsum("nbp,nbc,ncq->npq", jac, G, jac)
+    return theta, f, normal
+
+
+def pointwise_eigenvalues(Q: np.ndarray, n_square: int = 2) -> np.ndarray:
+    """Pointwise generalized eigenvalue of the square pencil ``Q_0 + a Q_1`` (eq. 26).
+
+    Of the two roots of ``det(Q_0 + a Q_1) = 0`` on the first ``n_square`` (= 2) rows, the
+    one giving the smallest singular value of the rectangular pencil (all rows) is kept
+    (end of Sec. 4.4); a complex pair (noise splits the double root of a window without
+    switch) gives its real part.
+
+    Args:
+        Q: Pencil matrices, shape ``(2, R, 2, n)`` (one unknown).
+        n_square: Rows of the square pencil.
+
+    Returns:
+        The eigenvalue at each sample, shape ``(n,)`` (NaN where undefined).
+    """
+    A, B = Q[0, :n_square], Q[1, :n_square]
+    c2 = B[0, 0] * B[1, 1] - B[0, 1] * B[1, 0]
+    c0 = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
+    c1 = A[0, 0] * B[1, 1] + B[0, 0] * A[1, 1] - A[0, 1] * B[1, 0] - B[0, 1] * A[1, 0]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        disc = c1 * c1 - 4 * c2 * c0
+        sq = np.sqrt(np.maximum(disc, 0.0))
+        cand = np.stack([(-c1 + sq) / (2 * c2), (-c1 - sq) / (2 * c2)])
+        best = np.full(Q.shape[-1], np.nan)
+        best_s = np.full(Q.shape[-1], np.inf)
+        for a in cand:
+            P = Q[0] + a * Q[1]  # (R, 2, n)
+            gram = np.einsum("rin,rjn->ijn", P, P)
+            tr = gram[0, 0] + gram[1, 1]
+            det = gram[0, 0] * gram[1, 1] - gram[0, 1] ** 2
+            smin = 0.5 * (tr - np.sqrt(np.maximum(tr * tr - 4 * det, 0.0)))
+            better = np.isfinite(a) & (smin < best_s)
+            best = np.where(better, a, best)
+            best_s = np.where(better, smin, best_s)
+    return best
+
+
+class AnnihilationEstimator:
+    """Online and batch switch-agnostic estimator of a class-(8) model.
+
+    ``update`` and ``run`` share :class:`AnnihilationCore` (``update`` is a chunk of one
+    sample), so they give the same numbers; the cost per sample is constant.
+
+    Args:
+        model: The class-(8) model.
+        config: Filters and modulating functions.
+        dt: Sample period [s].
+        known: Values of unknowns to hold fixed.
+        report: Maps the estimated unknowns to the reported parameters (e.g. ``m_inv`` to
+            ``m``); identity by default.
+        identifiable_rtol: Relative standard error below which the estimate counts as
+            identifiable.
+    """
+
+    def __init__(
+        self,
+        model: ModelDescription,
+        config: EstimatorConfig,
+        dt: float,
+        known: Mapping[str, float] | None = None,
+        report: dict[str, tuple[str, float]] | None = None,
+        identifiable_rtol: float = 0.02,
+    ) -> None:
+        if not (0 < dt < math.inf):
+            raise EstimatorInputError(f"dt must be finite and > 0 [s], actual value: {dt!r}")
+        self.core = AnnihilationCore(model, config, dt, known)
+        self.model = model
+        self.config = config
+        self.dt = float(dt)
+        self.unknowns = self.core.unknowns
+        self.report = dict(report or {})
+        self.identifiable_rtol = float(identifiable_rtol)
+        self.min_samples = math.ceil(config.support / self.dt) + 1
+
+    @property
+    def n_samples(self) -> int:
+        """Samples processed since the last reset."""
+        return self.core.n
+
+    def reset(self) -> None:
+        """Forget every sample."""
+        self.core.reset()
+
+    # ------------------------------------------------------------------ helpers
+
+    def _check(self, t: np.ndarray, y: np.ndarray, u: np.ndarray | None) -> tuple[np.ndarray, ...]:
+        t = np.asarray(t, dtype=np.float64).reshape(-1)
+        y = np.asarray(y, dtype=np.float64).reshape(-1)
+        if u is None:
+            if self.model.uses_input:
+                raise EstimatorInputError(f"model {self.model.name!r} needs the input u")
+            u = np.zeros_like(y)
+        u = np.asarray(u, dtype=np.float64).reshape(-1)
+        if not (len(t) == len(y) == len(u)):
+            raise EstimatorInputError(
+                f"t, y and u must have one length, actual lengths: {len(t)}, {len(y)}, {len(u)}"
+            )
+        expected = (self.core.n + np.arange(len(t))) * self.dt
+        bad = np.abs(t - expected) > 1e-6 * self.dt + 1e-9 * np.abs(expected)
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise EstimatorInputError(
+                f"samples must be uniform with dt = {self.dt!r} s from t = 0: sample "
+                f"{self.core.n + i} has t = {float(t[i])!r}, expected {float(expected[i])!r}"
+            )
+        return expected, y, u
+
+    def _params(self, theta: np.ndarray) -> dict[str, np.ndarray]:
+        out = {}
+        for i, name in enumerate(self.unknowns):
+            if name in self.report:
+                new, power = self.report[name]
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    out[new] = theta[:, i] ** power
+            else:
+                out[name] = theta[:, i]
+        return out
+
+    def _estimate(self, G: np.ndarray, Q_last: np.ndarray) -> Estimate:
+        theta, f, normal = solve_accumulator(G[None], self.core.monomials, len(self.unknowns))
+        th = theta[0]
+        n_eq = max(self.core.n * len(self.core.minors) - len(th), 1)
+        rel = {}
+        try:
+            cov = np.linalg.inv(normal[0]) * (f[0] / n_eq)
+            se = np.sqrt(np.maximum(np.diag(cov), 0.0))
+        except np.linalg.LinAlgError:
+            se = np.full(len(th), np.inf)
+        for i, name in enumerate(self.unknowns):
+            rel[name] = float(se[i] / abs(th[i])) if th[i] else math.inf
+        identifiable = bool(
+            self.core.n >= self.min_samples
+            and np.all(np.isfinite(th))
+            and all(r < self.identifiable_rtol for r in rel.values())
+        )
+        params = {k: float(v[0]) for k, v in self._params(theta).items()}
+        gamma, zeta = self._gamma_zeta(
+            Q_last, np.nan_to_num(th)[None, :].repeat(Q_last.shape[-1], 0)
+        )
+        return Estimate(
+            params,
+            identifiable,
+            rel,
+            float(gamma[-1]),
+            float(zeta[-1]),
+            self.core.n,
+            self.core.n_missing,
+        )
+
+    @staticmethod
+    def _gamma_zeta(Q: np.ndarray, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        P = Q[0] + np.einsum("pn,prjn->rjn", theta.T, Q[1:])
+        gamma = np.sqrt(np.sum(P * P, axis=(0, 1)))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            zeta = np.sum(P[:, 0] * P[:, 1], axis=0) / np.sum(P[:, 1] * P[:, 1], axis=0)
+        return gamma, np.where(gamma > 0, zeta, np.nan)
+
+    # ------------------------------------------------------------------ API
+
+    def update(self, t: float, y: float, u: float | None = None) -> Estimate:
+        """Process one sample at time ``t`` [s] (``t = n dt``); return the running estimate."""
+        tt, yy, uu = self._check(np.array([t]), np.array([y]), None if u is None else np.array([u]))
+        Q, G = self.core.process(tt, yy, uu)
+        return self._estimate(G[-1], Q)
+
+    def run(
+        self, t: np.ndarray, y: np.ndarray, u: np.ndarray | None = None, every: int = 1
+    ) -> RunResult:
+        """Process whole arrays (continuing any earlier samples) in blocks.
+
+        Args:
+            t: Sample times [s], shape ``(n,)``, uniform with period ``dt``.
+            y: Measured output, shape ``(n,)``.
+            u: Input, shape ``(n,)`` (required when the model reads it).
+            every: Compute the running estimate every ``every`` samples (1: each sample);
+                the others hold the previous value. The final estimate is always exact.
+
+        Returns:
+            The :class:`RunResult`.
+        """
+        if every < 1:
+            raise ValueError(f"every must be >= 1, actual value: {every!r}")
+        t, y, u = self._check(t, y, u)
+        n = len(t)
+        if n == 0:
+            raise EstimatorInputError("no samples given")
+        n_p = len(self.unknowns)
+        theta_all = np.full((n, n_p), np.nan)
+        point = np.full(n, np.nan) if n_p == 1 else None
+        gamma = np.empty(n)
+        zeta = np.empty(n)
+        Q = None
+        start0 = self.core.n
+        for lo in range(0, n, CHUNK):
+            hi = min(lo + CHUNK, n)
+            Q, G = self.core.process(t[lo:hi], y[lo:hi], u[lo:hi])
+            gidx = start0 + lo + np.arange(hi - lo)
+            pick = np.flatnonzero(gidx % every == 0)
+            if len(pick):
+                theta, _, _ = solve_accumulator(G[pick], self.core.monomials, n_p)
+                theta_all[lo + pick] = theta
+            if point is not None:
+                point[lo:hi] = pointwise_eigenvalues(Q)
+            # hold the last computed estimate between strided samples
+            block = theta_all[lo:hi]
+            if every > 1 and len(block):
+                valid = ~np.isnan(block[:, 0])
+                idx = np.where(valid, np.arange(len(block)), -1)
+                np.maximum.accumulate(idx, out=idx)
+                prev = theta_all[lo - 1] if lo else np.full(n_p, np.nan)
+                block[:] = np.where(idx[:, None] >= 0, block[np.maximum(idx, 0)], prev)
+            gamma[lo:hi], zeta[lo:hi] = self._gamma_zeta(Q, np.nan_to_num(block))
+        final = self._estimate(self.core.G, Q)
+        return RunResult(t, self._params(theta_all), point, gamma, zeta, final)

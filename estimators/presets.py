@@ -1,0 +1,199 @@
+r"""Estimator presets for the four plants of the seed (Sec. 3.1, 5).
+
+Each preset is a :class:`~.model.ModelDescription` derived here, and a filter design
+chosen from the sample period ``dt`` and a lower bound ``dwell`` on the time between two
+switches:
+
+* thermostat (eq. 10-11): ``y' = -a y + b q`` with ``q`` piecewise constant, so
+  ``y'' + a y' = sum_j +-b delta(t - t_j)``: terms ``(y, 2, 1)``, ``(y, 1, a)``.
+* bouncing ball (eq. 30-32): ``y'' = -g + u/m`` between impacts, velocity jumps at the
+  impacts: ``y'' + g * 1 + m_inv * (-u) = sum_k sigma_k delta(t - t_k)``: terms
+  ``(y, 2, 1)``, ``(1, 0, g)`` and, with a force input, ``(-u, 0, m_inv)``, ``m = 1 / m_inv``.
+* rocking block (Housner; the seed's eq. 30 is garbled):
+  ``theta'' + p^2 f(theta, u) = sum_k sigma_k delta(t - t_k)`` with
+  ``f = sin(alpha sgn(theta) - theta) + (u / g) cos(alpha sgn(theta) - theta)``, ``alpha``
+  and ``g`` known: terms ``(theta, 2, 1)``, ``(f, 0, p2)``. ``f`` jumps with ``sgn(theta)``
+  at the impacts; it is never differentiated, so that is allowed.
+* friction pendulum (eq. 36-37, corrected): ``y'' + a0 sin y = F + u`` with the Coulomb
+  force ``F`` piecewise constant between velocity reversals; one more derivative turns
+  its jumps into impulses: ``y''' + a0 (sin y)' - u' = sum_j sigma_j delta(t - t_j)``,
+  terms ``(y, 3, 1)``, ``(sin y, 1, a0)``, ``(u, 1, -1)``. Eq. (38) as printed,
+  ``M_1 = s^3 h w_0 - 3 s^2 h w_1 + 3 s h w_2 + s h z_0 - h z_1``, drops the last
+  Leibniz term ``- h w_3`` of ``h * (alpha y''')`` and flips the sign of the input's
+  ``h * (alpha u')``; the reversed Leibniz rule of :mod:`.annihilation` builds both
+  correctly. While the pendulum *sticks* under a varying input, ``F = a0 sin y - u``
+  varies too and the model does not hold: windows over such phases are inconsistent.
+
+Filter design (all rows inside the dwell bound): ``N = n + 1`` boxes (the rows ``s h``
+of the rectangular pencil need ``N >= n + 1``), a second row delayed by 0.12 of the
+support ``S`` (just under the dwell bound), knots filling the rest, rounded down to whole
+samples; ``alpha_1`` a ``C^n`` smooth step rising over one support (it annihilates the
+initial conditions, eq. 6, and is 1 afterwards, so no switch falls on a zero of it) and
+``alpha_2`` the same step times ``sin(omega t)`` with a period of 3 supports. These were
+chosen by measurement at the seed's noise levels (``scripts/bench_estimators.py``): the
+seed's ``sin^p`` pairs and longer delays gave 2-5x larger errors.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+
+import numpy as np
+
+from .annihilation import AnnihilationEstimator, EstimatorConfig
+from .filters import BSplineFilter, FilterDesignError
+from .model import ModelDescription, Term
+from .modulating import ModulatingFunction, SmoothStep
+
+DELAY_FRACTION = 0.12  # delay of the second row, as a fraction of the support
+ALPHA_PERIOD = 3.0  # period of alpha_2's sine, in supports
+
+MODELS = ("thermostat", "bouncing-ball", "rocking-block", "friction-pendulum")
+
+# Default lower bounds on the dwell time [s] for the envs' default parameters.
+DEFAULT_DWELL = {
+    "thermostat": 1.0,  # the bands' inner edges are 1.07 s apart at a = 1.3, b = 6.5
+    "bouncing-ball": 0.5,  # flights shorten geometrically; valid for the first bounces
+    "rocking-block": 0.4,
+    "friction-pendulum": 5.0,  # half a period of sqrt(a0) = 0.45 rad/s is 7 s
+}
+
+
+def _y(u: np.ndarray, y: np.ndarray) -> np.ndarray:
+    return y
+
+
+def _one(u: np.ndarray, y: np.ndarray) -> np.ndarray:
+    return np.ones_like(y)
+
+
+def _minus_u(u: np.ndarray, y: np.ndarray) -> np.ndarray:
+    return -u
+
+
+def _u(u: np.ndarray, y: np.ndarray) -> np.ndarray:
+    return u
+
+
+def _sin_y(u: np.ndarray, y: np.ndarray) -> np.ndarray:
+    return np.sin(y)
+
+
+def model_description(
+    name: str, *, with_input: bool = False, alpha: float = 0.25, g: float = 9.81
+) -> ModelDescription:
+    """The class-(8) model of a plant.
+
+    Args:
+        name: One of :data:`MODELS`.
+        with_input: Ball only: include the force term (estimates ``m`` too).
+        alpha: Block only: slenderness angle [rad], known.
+        g: Block only: gravitational acceleration [m/s^2], known.
+
+    Returns:
+        The model description.
+    """
+    if name == "thermostat":
+        return ModelDescription(name, (Term("y", _y, 2, 1.0), Term("y", _y, 1, "a")))
+    if name == "bouncing-ball":
+        terms = [Term("y", _y, 2, 1.0), Term("1", _one, 0, "g")]
+        if with_input:
+            terms.append(Term("-u", _minus_u, 0, "m_inv"))
+        return ModelDescription(name, tuple(terms), uses_input=with_input)
+    if name == "rocking-block":
+        if not (0 < alpha < math.pi / 2):
+            raise ValueError(f"alpha must be in (0, pi/2) [rad], actual value: {alpha!r}")
+
+        def housner(u: np.ndarray, y: np.ndarray) -> np.ndarray:
+            phase = alpha * np.sign(y) - y
+            return np.sin(phase) + (u / g) * np.cos(phase)
+
+        return ModelDescription(
+            name, (Term("theta", _y, 2, 1.0), Term("f", housner, 0, "p2")), uses_input=True
+        )
+    if name == "friction-pendulum":
+        return ModelDescription(
+            name,
+            (Term("y", _y, 3, 1.0), Term("sin y", _sin_y, 1, "a0"), Term("u", _u, 1, -1.0)),
+            uses_input=True,
+        )
+    raise ValueError(f"model must be one of {MODELS}, actual value: {name!r}")
+
+
+def design(order: int, dt: float, dwell: float) -> EstimatorConfig:
+    """Filters and modulating functions for a model of order ``n`` (see module doc).
+
+    Raises:
+        FilterDesignError: If the sampling is too coarse for the dwell bound.
+    """
+    if not (0 < dwell < math.inf):
+        raise FilterDesignError(f"dwell must be finite and > 0 [s], actual value: {dwell!r}")
+    if not (0 < dt < math.inf):
+        raise FilterDesignError(f"dt must be finite and > 0 [s], actual value: {dt!r}")
+    n_box = order + 1
+    support = dwell * (1 - 1e-9)
+    lag = math.floor(DELAY_FRACTION * support / dt + 1e-9)
+    d = math.floor((support - lag * dt) / (n_box * dt) + 1e-9)
+    if d < 2 or lag < 1:
+        raise FilterDesignError(
+            f"dt = {dt!r} s is too coarse for a dwell bound of {dwell!r} s: a knot needs "
+            f"at least 2 samples ({n_box} knots and a delay must fit in the dwell time)"
+        )
+    filt = BSplineFilter(n_box, d * dt)
+    s = n_box * d * dt + lag * dt
+    omega = 2 * math.pi / (ALPHA_PERIOD * s)
+    alphas = (
+        SmoothStep(s, order),
+        SmoothStep(s, order, ModulatingFunction.sin_power(omega, 1)),
+    )
+    return EstimatorConfig(filt, (0.0, lag * dt), (0, 1), alphas)
+
+
+def check_support(config: EstimatorConfig, dwell: float) -> None:
+    """Raise ``FilterDesignError`` unless the filters' support is shorter than ``dwell``.
+
+    The seed's own Sec. 4.1 filter ``((1 - e^{-1.5 s})/s)^4`` has support 6 s for a dwell
+    time of 2 s: several switches then share a window and eq. (14) no longer isolates one.
+    """
+    if not config.support < dwell:
+        raise FilterDesignError(
+            f"the filter support N T + tau = {config.support!r} s must be shorter than the "
+            f"dwell bound {dwell!r} s (at most one switch in each window)"
+        )
+
+
+def make_estimator(
+    name: str,
+    dt: float,
+    *,
+    dwell: float | None = None,
+    known: Mapping[str, float] | None = None,
+    with_input: bool = False,
+    alpha: float = 0.25,
+    g: float = 9.81,
+    config: EstimatorConfig | None = None,
+) -> AnnihilationEstimator:
+    """The preset estimator of a plant.
+
+    Args:
+        name: One of :data:`MODELS`.
+        dt: Sample period [s].
+        dwell: Lower bound on the dwell time [s] (default: :data:`DEFAULT_DWELL`).
+        known: Unknowns to hold at given values.
+        with_input: Ball only: estimate ``m`` from the force input too.
+        alpha: Block only: slenderness angle [rad].
+        g: Block only: gravity [m/s^2].
+        config: A hand-made filter design instead of the preset's (checked against the
+            dwell bound).
+
+    Returns:
+        The estimator; its unknowns are ``a`` (thermostat), ``g`` and ``m`` (ball),
+        ``p2`` (block), ``a0`` (pendulum).
+    """
+    model = model_description(name, with_input=with_input, alpha=alpha, g=g)
+    dwell = DEFAULT_DWELL[name] if dwell is None else float(dwell)
+    config = design(model.order, dt, dwell) if config is None else config
+    check_support(config, dwell)
+    report = {"m_inv": ("m", -1.0)} if with_input else None
+    return AnnihilationEstimator(model, config, dt, known=known, report=report)

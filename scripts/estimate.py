@@ -1,0 +1,148 @@
+"""``impulsive-gym estimate``: estimate a plant's parameters from a CSV of samples."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+
+import click
+import numpy as np
+
+from impulsive_gym.estimators import MODELS, EstimatorInputError, FilterDesignError, make_estimator
+
+MODEL_CONSTANTS = {"rocking-block": ("alpha", "g")}  # known constants of a model, by name
+
+
+def _fail(message: str) -> None:
+    """Exit 2 with a one-line message (click's usage-error exit code)."""
+    raise click.UsageError(message)
+
+
+def read_samples(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """Read columns ``t``, ``y`` and optionally ``u`` of a CSV with a header.
+
+    Other columns are ignored; empty or ``nan`` cells of ``y`` and ``u`` are NaN
+    (the estimator holds the previous sample and counts them).
+    """
+    try:
+        with path.open(newline="") as fh:
+            rows = list(csv.reader(fh))
+    except OSError as exc:
+        _fail(f"cannot read {path}: {exc.strerror}")
+    if not rows:
+        _fail(f"{path} is empty: expected a header with columns t and y")
+    header = [h.strip() for h in rows[0]]
+    for col in ("t", "y"):
+        if col not in header:
+            _fail(f"{path} has no column {col!r} (header: {','.join(header)})")
+    cols = {name: header.index(name) for name in ("t", "y", "u") if name in header}
+    data = {name: np.empty(len(rows) - 1) for name in cols}
+    for i, row in enumerate(rows[1:], start=2):
+        for name, j in cols.items():
+            cell = row[j].strip() if j < len(row) else ""
+            if cell == "" and name != "t":
+                data[name][i - 2] = math.nan
+                continue
+            try:
+                data[name][i - 2] = float(cell)
+            except ValueError:
+                _fail(f"{path} line {i}: column {name!r} is not a number: {cell!r}")
+    if not np.all(np.isfinite(data["t"])):
+        i = int(np.argmin(np.isfinite(data["t"])))
+        _fail(f"{path} line {i + 2}: t must be a finite number, actual value: {data['t'][i]!r}")
+    return data["t"], data["y"], data.get("u")
+
+
+def _uniform_dt(t: np.ndarray) -> float:
+    if len(t) < 2:
+        _fail(f"need at least 2 samples, actual count: {len(t)}")
+    dt = (t[-1] - t[0]) / (len(t) - 1)
+    steps = np.diff(t)
+    bad = np.abs(steps - dt) > 1e-6 * dt
+    if dt <= 0 or bad.any():
+        i = int(np.argmax(bad)) if bad.any() else 0
+        _fail(
+            f"t must be uniformly sampled and increasing: step {i + 1} is {steps[i]!r} s, "
+            f"the mean step {dt!r} s"
+        )
+    return float(dt)
+
+
+def _parse_known(pairs: tuple[str, ...]) -> dict[str, float]:
+    out = {}
+    for pair in pairs:
+        name, sep, value = pair.partition("=")
+        try:
+            if not sep:
+                raise ValueError
+            out[name.strip()] = float(value)
+        except ValueError:
+            _fail(f"--known expects NAME=VALUE with a number, actual value: {pair!r}")
+    return out
+
+
+@click.command()
+@click.argument("model", type=click.Choice(MODELS))
+@click.argument("file", type=click.Path(dir_okay=False, path_type=Path))
+@click.option(
+    "--dwell",
+    type=float,
+    default=None,
+    help="Lower bound on the time between two switches [s] (default: the preset's).",
+)
+@click.option(
+    "--known",
+    "known",
+    multiple=True,
+    metavar="NAME=VALUE",
+    help="Hold an unknown at a value (repeatable); for rocking-block also the "
+    "constants alpha [rad] and g [m/s^2].",
+)
+def estimate(model: str, file: Path, dwell: float | None, known: tuple[str, ...]) -> None:
+    """Estimate MODEL's parameters from FILE, a CSV with columns t, y and optionally u.
+
+    Prints JSON: {"model", "params", "n_samples", "dt", "identifiable", "rel_stderr",
+    "n_missing"}. The switching instants need not be known. For bouncing-ball a
+    non-zero input column u makes the mass m identifiable and is then used.
+    """
+    t, y, u = read_samples(file)
+    dt = _uniform_dt(t)
+    if t[0] != 0.0:
+        t = t - t[0]  # the modulating functions refer to the start of the record
+    values = _parse_known(known)
+    constants = {k: values.pop(k) for k in MODEL_CONSTANTS.get(model, ()) if k in values}
+    with_input = model == "bouncing-ball" and u is not None and bool(np.nanmax(np.abs(u)) > 0)
+    try:
+        est = make_estimator(
+            model, dt, dwell=dwell, known=values or None, with_input=with_input, **constants
+        )
+    except (ValueError, FilterDesignError) as exc:
+        _fail(str(exc))
+    if len(t) < est.min_samples:
+        _fail(
+            f"too short for one filter window: {len(t)} samples, the window needs "
+            f"{est.min_samples} ({est.config.support:g} s at dt = {dt:g} s)"
+        )
+    if est.model.uses_input and u is None:
+        _fail(f"model {model!r} needs an input column u")
+    try:
+        result = est.run(t - t[0] + 0.0, y, u if est.model.uses_input else None, every=len(t))
+    except EstimatorInputError as exc:
+        _fail(str(exc))
+    final = result.final
+    click.echo(
+        json.dumps(
+            {
+                "model": model,
+                "params": final.params,
+                "n_samples": len(t),
+                "dt": dt,
+                "identifiable": final.identifiable,
+                "rel_stderr": final.rel_stderr,
+                "n_missing": final.n_missing,
+            },
+            indent=2,
+        )
+    )

@@ -1,0 +1,224 @@
+"""The annihilation estimator: noise-free exactness, online == batch, chunks, diagnostics."""
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+import impulsive_gym.envs  # noqa: F401
+from impulsive_gym.estimators import (
+    BSplineFilter,
+    EstimatorConfig,
+    EstimatorInputError,
+    FilterDesignError,
+    ModulatingFunction,
+    make_estimator,
+)
+from impulsive_gym.estimators.presets import check_support, design
+
+
+def env_samples(env_id, dt, duration, options, action=None):
+    env = gym.make(env_id, dt=dt, max_episode_steps=None)
+    _, info = env.reset(seed=0, options=options)
+    t, y, u = [0.0], [info["y_true"]], []
+    for k in range(round(duration / dt)):
+        a = 0 if action is None else action(k * dt, env.unwrapped)
+        _, _, _, _, info = env.step(a)
+        t.append(info["t"])
+        y.append(info["y_true"])
+        u.append(info["input"])
+    u.append(u[-1])
+    return np.array(t), np.array(y), np.array(u, dtype=float), env.unwrapped
+
+
+def pendulum_samples(dt, duration, a0=0.2, c1=0.02, c2=0.01, y0=0.5):
+    """The friction pendulum under the seed's continuous input, sampled from one ODE solve."""
+
+    def u_of(t):
+        return 0.12 * np.sin(0.2 * t) * np.cos(0.1 * t)
+
+    t_grid = np.arange(round(duration / dt) + 1) * dt
+    y = np.empty_like(t_grid)
+    t0, x0 = 0.0, np.array([y0, 0.0])
+    mode = -1 if a0 * math.sin(y0) > c2 else 1
+    while True:
+        fric = -c1 if mode > 0 else c2
+
+        def rhs(t, x, fric=fric):
+            return [x[1], -a0 * np.sin(x[0]) + fric + u_of(t)]
+
+        def ev(t, x):
+            return x[1]
+
+        ev.terminal, ev.direction = True, -mode
+        sol = solve_ivp(
+            rhs,
+            (t0, duration),
+            x0,
+            method="DOP853",
+            rtol=1e-12,
+            atol=1e-13,
+            events=ev,
+            dense_output=True,
+        )
+        t_end = sol.t_events[0][0] if sol.status == 1 else duration
+        sel = (t_grid >= t0) & (t_grid <= t_end)
+        y[sel] = sol.sol(t_grid[sel])[0]
+        if sol.status != 1:
+            return t_grid, y, u_of(t_grid)
+        tau = u_of(t_end) - a0 * math.sin(sol.y_events[0][0][0])
+        assert not (-c2 <= tau <= c1), "the record must not stick"
+        t0, x0, mode = t_end, np.array([sol.y_events[0][0][0], 0.0]), -mode
+
+
+def thermostat_1khz():
+    return env_samples("impulsive/Thermostat-v0", 0.001, 20.0, {"y0": 2.5, "q0": 1})
+
+
+def ball_1khz():
+    return env_samples("impulsive/BouncingBall-v0", 0.001, 3.5, {"y0": 2.0})
+
+
+def block_1khz():
+    return env_samples("impulsive/RockingBlock-v0", 0.001, 3.0, {"theta0": 0.15})
+
+
+@pytest.mark.parametrize(
+    ("model", "make_data", "name", "truth"),
+    [
+        ("thermostat", thermostat_1khz, "a", 1.3),
+        ("bouncing-ball", ball_1khz, "g", 9.81),
+        ("rocking-block", block_1khz, "p2", 4.0),
+        ("friction-pendulum", lambda: (*pendulum_samples(0.001, 60.0), None), "a0", 0.2),
+    ],
+)
+def test_noise_free_data_at_1_khz_gives_the_parameter_to_1e_4(model, make_data, name, truth):
+    t, y, u, env = make_data()
+    if env is not None:
+        assert len(env.switch_times) >= 3  # the record holds switches the estimator ignores
+    est = make_estimator(model, 0.001)
+    result = est.run(t, y, u if est.model.uses_input else None, every=1000)
+    assert abs(result.final.params[name] / truth - 1) <= 1e-4
+    assert result.final.identifiable
+
+
+def test_ball_with_a_force_gives_g_and_m():
+    def force(t, env):
+        return np.array([3.0 * math.sin(2.0 * t) / env.u_max])
+
+    t, y, u, _env = env_samples("impulsive/BouncingBall-v0", 0.001, 3.5, {"y0": 2.0}, force)
+    est = make_estimator("bouncing-ball", 0.001, with_input=True)
+    final = est.run(t, y, u, every=1000).final
+    assert final.params["g"] == pytest.approx(9.81, rel=1e-3)
+    assert final.params["m"] == pytest.approx(1.0, rel=1e-3)
+
+
+def noisy_thermostat(n=3000, seed=0):
+    rng = np.random.default_rng(seed)
+    t, y, _, _ = env_samples("impulsive/Thermostat-v0", 0.02, n * 0.02 - 0.02, {"y0": 2.5, "q0": 0})
+    return t, y + rng.normal(0, 0.1, len(y))
+
+
+def test_online_equals_batch_and_chunks_equal_one_call():
+    t, y = noisy_thermostat(3000)
+    batch = make_estimator("thermostat", 0.02).run(t, y)
+    online = make_estimator("thermostat", 0.02)
+    running = np.array([online.update(ti, yi).params["a"] for ti, yi in zip(t, y, strict=True)])
+    np.testing.assert_allclose(running, batch.params["a"], rtol=1e-10, atol=0)
+    chunked = make_estimator("thermostat", 0.02)
+    for lo in range(0, len(t), 257):
+        last = chunked.run(t[lo : lo + 257], y[lo : lo + 257])
+    assert last.final.params == batch.final.params
+    np.testing.assert_array_equal(last.params["a"], batch.params["a"][lo:])
+
+
+@pytest.mark.slow
+def test_online_equals_batch_on_1e5_samples():
+    rng = np.random.default_rng(1)
+    t, y, _, _ = env_samples("impulsive/Thermostat-v0", 0.02, 2000.0, {"y0": 2.5, "q0": 0})
+    y = y + rng.normal(0, 0.1, len(y))
+    assert len(t) > 1e5
+    batch = make_estimator("thermostat", 0.02).run(t, y)
+    online = make_estimator("thermostat", 0.02)
+    running = np.array([online.update(ti, yi).params["a"] for ti, yi in zip(t, y, strict=True)])
+    np.testing.assert_allclose(running, batch.params["a"], rtol=1e-10, atol=0)
+
+
+def test_gamma_flags_windows_with_a_switch_and_zeta_gives_its_alpha_ratio():
+    t, y, _, env = env_samples("impulsive/Thermostat-v0", 0.001, 12.0, {"y0": 2.5, "q0": 1})
+    est = make_estimator("thermostat", 0.001)
+    result = est.run(t, y, every=500)
+    support = est.config.support
+    switches = np.array(env.switch_times)
+    near = np.zeros(len(t), bool)
+    for ts in switches:
+        near |= (t > ts) & (t < ts + support)
+    late = t > support
+    g = result.gamma
+    assert np.max(g[late & ~near]) < 1e-3 * np.max(g[near])
+    a1, a2 = est.config.alphas
+    for ts in switches[(switches > support) & (switches < t[-1] - support)]:
+        i = np.searchsorted(t, ts + 0.5 * support)
+        assert result.zeta[i] == pytest.approx(float(a1(ts) / a2(ts)), rel=1e-3)
+
+
+def test_nan_samples_are_held_and_counted():
+    t, y = noisy_thermostat(1000)
+    y[[100, 101, 500]] = np.nan
+    final = make_estimator("thermostat", 0.02).run(t, y).final
+    assert final.n_missing == 3 and math.isfinite(final.params["a"])
+
+
+def test_the_seeds_section_4_1_filter_is_longer_than_its_dwell_time():
+    # h = ((1 - e^{-1.5 s}) / s)^4: support 6 s, for switches 2-3 s apart.
+    config = EstimatorConfig(
+        BSplineFilter(4, 1.5),
+        (0.0, 0.3),
+        (0,),
+        (ModulatingFunction.sin_power(2.0, 2), ModulatingFunction.sin_power(2.0, 2)),
+    )
+    with pytest.raises(FilterDesignError, match=r"support N T \+ tau = 6\.3 s must be shorter"):
+        check_support(config, 2.0)
+    with pytest.raises(FilterDesignError, match="support"):
+        make_estimator("thermostat", 0.02, dwell=2.0, config=config)
+
+
+def test_preset_design_fits_the_dwell_bound_on_the_grid():
+    for order, dt, dwell in ((2, 0.02, 1.0), (3, 0.02, 5.0), (2, 0.005, 0.4)):
+        config = design(order, dt, dwell)
+        assert config.support < dwell and config.filt.order == order + 1
+        config.filt.samples(dt)
+    with pytest.raises(FilterDesignError, match="too coarse"):
+        design(2, 0.02, 0.1)
+
+
+@pytest.mark.parametrize(
+    ("call", "match"),
+    [
+        (lambda: make_estimator("boiler", 0.02), "boiler"),
+        (lambda: make_estimator("thermostat", 0.02, known={"b": 1.0}), "'b'"),
+        (lambda: make_estimator("thermostat", 0.02, known={"a": 1.3}), "nothing to estimate"),
+        (lambda: make_estimator("thermostat", 0.0), "dt"),
+        (lambda: make_estimator("rocking-block", 0.01, alpha=2.0), "alpha"),
+    ],
+)
+def test_bad_estimator_arguments(call, match):
+    with pytest.raises(ValueError, match=match):
+        call()
+
+
+def test_bad_data_is_rejected_and_loses_nothing():
+    est = make_estimator("thermostat", 0.02)
+    t = np.arange(100) * 0.02
+    est.run(t, np.sin(t))
+    before = est.core.G.copy()
+    with pytest.raises(EstimatorInputError, match=r"uniform.*expected 2\.0"):
+        est.run(t, np.sin(t))  # restarts at t = 0 instead of continuing at 2.0 s
+    with pytest.raises(EstimatorInputError, match="one length"):
+        est.run(t[:3] + 2.0, np.zeros(4))
+    np.testing.assert_array_equal(est.core.G, before)
+    assert est.n_samples == 100
+    with pytest.raises(EstimatorInputError, match="needs the input"):
+        make_estimator("friction-pendulum", 0.02).run(t, np.zeros(100))
