@@ -3,7 +3,9 @@
 For each plant: noise-free data from the exact simulator, then 20 noise seeds at the
 seed paper's noise levels; prints the median and 90th-percentile relative error of the
 final estimate, the median time after which the running estimate stays within 2 % of
-the truth, and the batch and online throughput. Run: ``python benchmarks/bench_estimators.py``.
+the truth, the batch throughput (one core, running estimate off), the online cost per
+sample and its ratio when the window is 10x longer. The noise-free column is the error
+at the benchmark's own sample period. Run: ``python benchmarks/bench_estimators.py``.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ import numpy as np
 
 import impulsive_gym.envs  # noqa: F401  (registers the ids)
 from impulsive_gym.estimators import make_estimator
+from impulsive_gym.estimators.presets import DEFAULT_DWELL
 
 # plant: (env id, estimator model, unknown, true value, dt [s], duration [s], noise kind,
 #         noise level as a fraction of max|y|, reset options, input)
@@ -110,7 +113,8 @@ def main() -> None:
     args = parser.parse_args()
     print(
         f"{'plant':18s} {'noise':>14s} {'noise-free':>11s} {'median':>8s} {'p90':>8s} "
-        f"{'t->2% [s]':>10s} {'batch [samples/s]':>18s}"
+        f"{'t->2% [s]':>10s} {'batch [samples/s]':>18s} {'online [us]':>12s} "
+        f"{'10x window':>10s}"
     )
     for model, (_, name, truth, dt, _, kind, level, _, _) in CASES.items():
         t, y, u = simulate(model)
@@ -136,10 +140,20 @@ def main() -> None:
         start = time.perf_counter()
         est.run(tt, yy, uu, every=len(tt))
         rate = len(tt) / (time.perf_counter() - start)
+        online_us = {}
+        for mult in (1, 10):
+            est = make_estimator(model, dt, dwell=DEFAULT_DWELL[model] * mult)
+            n_on = 400  # the cost per sample does not depend on the values
+            y_on, u_on = np.resize(y, n_on), np.resize(u, n_on)
+            start = time.perf_counter()
+            for k in range(n_on):
+                est.update(k * dt, y_on[k], u_on[k] if est.model.uses_input else None)
+            online_us[mult] = 1e6 * (time.perf_counter() - start) / n_on
         label = f"{kind} {100 * level:g}%"
         print(
             f"{model:18s} {label:>14s} {clean:11.2e} {100 * np.median(errors):7.2f}% "
-            f"{100 * np.percentile(errors, 90):7.2f}% {np.median(times):10.2f} {rate:18.3g}"
+            f"{100 * np.percentile(errors, 90):7.2f}% {np.median(times):10.2f} {rate:18.3g} "
+            f"{online_us[1]:12.0f} {online_us[10] / online_us[1]:10.2f}"
         )
 
 

@@ -543,7 +543,11 @@ class AnnihilationEstimator:
         except np.linalg.LinAlgError:
             se = np.full(len(th), np.inf)
         for i, name in enumerate(self.unknowns):
-            rel[name] = float(se[i] / abs(th[i])) if th[i] else math.inf
+            r = float(se[i] / abs(th[i])) if th[i] else math.inf
+            if name in self.report:  # first order: rel(theta^p) = |p| rel(theta)
+                name, power = self.report[name]
+                r *= abs(power)
+            rel[name] = r
         identifiable = bool(
             self.core.n >= self.min_samples
             and np.all(np.isfinite(th))

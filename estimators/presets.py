@@ -192,8 +192,14 @@ def make_estimator(
         ``p2`` (block), ``a0`` (pendulum).
     """
     model = model_description(name, with_input=with_input, alpha=alpha, g=g)
+    known = dict(known or {})
+    if with_input and "m" in known:  # the model's unknown is m_inv = 1 / m
+        m = known.pop("m")
+        if not (0 < m < math.inf):
+            raise ValueError(f"known m must be finite and > 0 [kg], actual value: {m!r}")
+        known["m_inv"] = 1.0 / m
     dwell = DEFAULT_DWELL[name] if dwell is None else float(dwell)
     config = design(model.order, dt, dwell) if config is None else config
     check_support(config, dwell)
     report = {"m_inv": ("m", -1.0)} if with_input else None
-    return AnnihilationEstimator(model, config, dt, known=known, report=report)
+    return AnnihilationEstimator(model, config, dt, known=known or None, report=report)

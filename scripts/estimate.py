@@ -27,8 +27,8 @@ def read_samples(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]
     (the estimator holds the previous sample and counts them).
     """
     try:
-        with path.open(newline="") as fh:
-            rows = list(csv.reader(fh))
+        with path.open(newline="", encoding="utf-8-sig") as fh:
+            rows = [row for row in csv.reader(fh) if row]  # blank lines carry nothing
     except OSError as exc:
         _fail(f"cannot read {path}: {exc.strerror}")
     if not rows:
@@ -51,23 +51,32 @@ def read_samples(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]
                 _fail(f"{path} line {i}: column {name!r} is not a number: {cell!r}")
     if not np.all(np.isfinite(data["t"])):
         i = int(np.argmin(np.isfinite(data["t"])))
-        _fail(f"{path} line {i + 2}: t must be a finite number, actual value: {data['t'][i]!r}")
+        _fail(
+            f"{path} line {i + 2}: t must be a finite number, actual value: {float(data['t'][i])!r}"
+        )
     return data["t"], data["y"], data.get("u")
 
 
 def _uniform_dt(t: np.ndarray) -> float:
     if len(t) < 2:
         _fail(f"need at least 2 samples, actual count: {len(t)}")
-    dt = (t[-1] - t[0]) / (len(t) - 1)
     steps = np.diff(t)
-    bad = np.abs(steps - dt) > 1e-6 * dt
-    if dt <= 0 or bad.any():
-        i = int(np.argmax(bad)) if bad.any() else 0
+    dt = float(np.median(steps))
+    # Tolerance: a millionth of a step, or the rounding of float64 at these magnitudes.
+    tol = 1e-6 * abs(dt) + 8 * np.finfo(float).eps * float(np.max(np.abs(t)))
+    worst = int(np.argmax(np.abs(steps - dt)))
+    if dt <= 0 or abs(steps[worst] - dt) > tol:
         _fail(
-            f"t must be uniformly sampled and increasing: step {i + 1} is {steps[i]!r} s, "
-            f"the mean step {dt!r} s"
+            f"t must be uniformly sampled and increasing: step {worst + 1} (t = "
+            f"{float(t[worst])!r} -> {float(t[worst + 1])!r}) is {float(steps[worst])!r} s, "
+            f"the median step {dt!r} s"
         )
-    return float(dt)
+    return float((t[-1] - t[0]) / (len(t) - 1))  # the mean step: exact to the timestamps
+
+
+def _finite_or_none(value: float) -> float | None:
+    """JSON has no NaN or infinity: an undefined number is written as null."""
+    return value if math.isfinite(value) else None
 
 
 def _parse_known(pairs: tuple[str, ...]) -> dict[str, float]:
@@ -109,11 +118,16 @@ def estimate(model: str, file: Path, dwell: float | None, known: tuple[str, ...]
     """
     t, y, u = read_samples(file)
     dt = _uniform_dt(t)
-    if t[0] != 0.0:
-        t = t - t[0]  # the modulating functions refer to the start of the record
+    # The modulating functions refer to the start of the record; t is uniform (checked),
+    # so the exact grid replaces it (absolute timestamps lose digits when re-based).
+    t = np.arange(len(t)) * dt
     values = _parse_known(known)
     constants = {k: values.pop(k) for k in MODEL_CONSTANTS.get(model, ()) if k in values}
-    with_input = model == "bouncing-ball" and u is not None and bool(np.nanmax(np.abs(u)) > 0)
+    if not np.any(np.isfinite(y)):
+        _fail(f"{file} has no finite sample in column 'y'")
+    with_input = (
+        model == "bouncing-ball" and u is not None and bool(np.any(np.isfinite(u) & (u != 0)))
+    )
     try:
         est = make_estimator(
             model, dt, dwell=dwell, known=values or None, with_input=with_input, **constants
@@ -128,7 +142,7 @@ def estimate(model: str, file: Path, dwell: float | None, known: tuple[str, ...]
     if est.model.uses_input and u is None:
         _fail(f"model {model!r} needs an input column u")
     try:
-        result = est.run(t - t[0] + 0.0, y, u if est.model.uses_input else None, every=len(t))
+        result = est.run(t, y, u if est.model.uses_input else None, every=len(t))
     except EstimatorInputError as exc:
         _fail(str(exc))
     final = result.final
@@ -136,11 +150,11 @@ def estimate(model: str, file: Path, dwell: float | None, known: tuple[str, ...]
         json.dumps(
             {
                 "model": model,
-                "params": final.params,
+                "params": {k: _finite_or_none(v) for k, v in final.params.items()},
                 "n_samples": len(t),
                 "dt": dt,
                 "identifiable": final.identifiable,
-                "rel_stderr": final.rel_stderr,
+                "rel_stderr": {k: _finite_or_none(v) for k, v in final.rel_stderr.items()},
                 "n_missing": final.n_missing,
             },
             indent=2,
