@@ -19,10 +19,9 @@ import numpy as np
 
 import impulsive_gym.envs  # noqa: F401  (registers the ids)
 from impulsive_gym.estimators import make_estimator
-from impulsive_gym.estimators.presets import DEFAULT_DWELL
 
-# plant: (env id, estimator model, unknown, true value, dt [s], duration [s], noise kind,
-#         noise level as a fraction of max|y|, reset options, input)
+# plant: (env id, unknown, true value, dt [s], duration [s], noise kind, noise level as a
+#         fraction of max|y|, reset options, input)
 CASES = {
     "thermostat": (
         "impulsive/Thermostat-v0",
@@ -106,19 +105,28 @@ def time_to_2pct(t: np.ndarray, est: np.ndarray, truth: float) -> float:
     return float(t[idx[-1] + 1]) if len(idx) else float(t[0])
 
 
+# The a-priori lower bound on the dwell time given to the estimator [s], from the records:
+# the thermostat's bands keep switches >= 1.07 s apart; the ball dropped from 2 m flies
+# >= 0.52 s during the first 3.5 s; the block released at 0.15 rad rocks >= 0.99 s
+# between impacts during 3 s; the pendulum's reversals are >= 5.77 s apart.
+DWELL = {"thermostat": 1.0, "bouncing-ball": 0.5, "rocking-block": 0.8, "friction-pendulum": 5.5}
+
+
 def main() -> None:
     """Print the accuracy table and the throughput."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=20)
     args = parser.parse_args()
     print(
-        f"{'plant':18s} {'noise':>14s} {'noise-free':>11s} {'median':>8s} {'p90':>8s} "
+        f"{'plant':18s} {'dwell [s]':>9s} {'noise':>14s} {'noise-free':>11s} "
+        f"{'median':>8s} {'p90':>8s} "
         f"{'t->2% [s]':>10s} {'batch [samples/s]':>18s} {'online [us]':>12s} "
         f"{'10x window':>10s}"
     )
     for model, (_, name, truth, dt, _, kind, level, _, _) in CASES.items():
         t, y, u = simulate(model)
-        clean = make_estimator(model, dt).run(t, y, u).final.params[name] / truth - 1
+        dwell = DWELL[model]
+        clean = make_estimator(model, dt, dwell=dwell).run(t, y, u).final.params[name] / truth - 1
         errors, times = [], []
         for seed in range(args.seeds):
             t, y, u = simulate(model, seed)
@@ -130,19 +138,19 @@ def main() -> None:
                 if kind == "gaussian"
                 else rng.uniform(-scale, scale, len(y))
             )
-            r = make_estimator(model, dt).run(t, y + noise, u, every=5)
+            r = make_estimator(model, dt, dwell=dwell).run(t, y + noise, u, every=5)
             errors.append(abs(r.final.params[name] / truth - 1))
             times.append(time_to_2pct(t, r.params[name], truth))
         reps = max(1, int(2e6 // len(t)))
         tt = np.arange(len(t) * reps) * dt
         yy, uu = np.tile(y, reps), np.tile(u, reps)
-        est = make_estimator(model, dt)
+        est = make_estimator(model, dt, dwell=dwell)
         start = time.perf_counter()
-        est.run(tt, yy, uu, every=len(tt))
+        est.run(tt, yy, uu, every=len(tt), diagnostics=False)
         rate = len(tt) / (time.perf_counter() - start)
         online_us = {}
         for mult in (1, 10):
-            est = make_estimator(model, dt, dwell=DEFAULT_DWELL[model] * mult)
+            est = make_estimator(model, dt, dwell=dwell * mult)
             n_on = 400  # the cost per sample does not depend on the values
             y_on, u_on = np.resize(y, n_on), np.resize(u, n_on)
             start = time.perf_counter()
@@ -151,7 +159,7 @@ def main() -> None:
             online_us[mult] = 1e6 * (time.perf_counter() - start) / n_on
         label = f"{kind} {100 * level:g}%"
         print(
-            f"{model:18s} {label:>14s} {clean:11.2e} {100 * np.median(errors):7.2f}% "
+            f"{model:18s} {dwell:9g} {label:>14s} {clean:11.2e} {100 * np.median(errors):7.2f}% "
             f"{100 * np.percentile(errors, 90):7.2f}% {np.median(times):10.2f} {rate:18.3g} "
             f"{online_us[1]:12.0f} {online_us[10] / online_us[1]:10.2f}"
         )

@@ -246,14 +246,15 @@ class AnnihilationCore:
     # ------------------------------------------------------------------ pieces
 
     def _signals(self, t: np.ndarray, u: np.ndarray, y: np.ndarray) -> np.ndarray:
-        alphas = self.config.alphas
         g = {
             label: np.asarray(self.model.g_of(label)(u, y), dtype=np.float64)
             for label in self.model.labels
         }
+        top = max(m for _, _, m in self.signals)
+        alpha = [a.evaluate(t, range(top + 1)) for a in self.config.alphas]
         out = np.empty((len(self.signals), len(t)))
         for i, (label, j, m) in enumerate(self.signals):
-            out[i] = alphas[j](t, m) * g[label]
+            np.multiply(alpha[j][m], g[label], out=out[i])
         return out
 
     def process(self, t: np.ndarray, y: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -584,7 +585,12 @@ class AnnihilationEstimator:
         return self._estimate(G[-1], Q)
 
     def run(
-        self, t: np.ndarray, y: np.ndarray, u: np.ndarray | None = None, every: int = 1
+        self,
+        t: np.ndarray,
+        y: np.ndarray,
+        u: np.ndarray | None = None,
+        every: int = 1,
+        diagnostics: bool = True,
     ) -> RunResult:
         """Process whole arrays (continuing any earlier samples) in blocks.
 
@@ -594,6 +600,8 @@ class AnnihilationEstimator:
             u: Input, shape ``(n,)`` (required when the model reads it).
             every: Compute the running estimate every ``every`` samples (1: each sample);
                 the others hold the previous value. The final estimate is always exact.
+            diagnostics: Also compute the pointwise eigenvalues, ``gamma`` and ``zeta``
+                (NaN otherwise; they cost about a fifth of the time).
 
         Returns:
             The :class:`RunResult`.
@@ -607,8 +615,8 @@ class AnnihilationEstimator:
         n_p = len(self.unknowns)
         theta_all = np.full((n, n_p), np.nan)
         point = np.full(n, np.nan) if n_p == 1 else None
-        gamma = np.empty(n)
-        zeta = np.empty(n)
+        gamma = np.full(n, np.nan)
+        zeta = np.full(n, np.nan)
         Q = None
         start0 = self.core.n
         for lo in range(0, n, CHUNK):
@@ -619,7 +627,7 @@ class AnnihilationEstimator:
             if len(pick):
                 theta, _, _ = solve_accumulator(G[pick], self.core.monomials, n_p)
                 theta_all[lo + pick] = theta
-            if point is not None:
+            if point is not None and diagnostics:
                 point[lo:hi] = pointwise_eigenvalues(Q)
             # hold the last computed estimate between strided samples
             block = theta_all[lo:hi]
@@ -629,6 +637,7 @@ class AnnihilationEstimator:
                 np.maximum.accumulate(idx, out=idx)
                 prev = theta_all[lo - 1] if lo else np.full(n_p, np.nan)
                 block[:] = np.where(idx[:, None] >= 0, block[np.maximum(idx, 0)], prev)
-            gamma[lo:hi], zeta[lo:hi] = self._gamma_zeta(Q, np.nan_to_num(block))
+            if diagnostics:
+                gamma[lo:hi], zeta[lo:hi] = self._gamma_zeta(Q, np.nan_to_num(block))
         final = self._estimate(self.core.G, Q)
         return RunResult(t, self._params(theta_all), point, gamma, zeta, final)

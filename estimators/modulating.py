@@ -111,6 +111,24 @@ class ModulatingFunction:
                 out = out + sin_c * np.sin(phase)
         return out
 
+    def evaluate(self, t: np.ndarray, orders: range | list[int]) -> dict[int, np.ndarray]:
+        """``{m: alpha^{(m)}(t)}`` for several orders, sharing the sines and cosines."""
+        t = np.asarray(t, dtype=np.float64)
+        trig = {j: (np.cos(j * self.omega * t), np.sin(j * self.omega * t))
+                for j in range(1, self.degree + 1)}
+        out = {}
+        for m in orders:
+            self(t[:0], m)  # fills the coefficient cache
+            const, harmonics = self._cache[m]
+            val = np.full(t.shape, const)
+            for j, cos_c, sin_c in harmonics:
+                if cos_c:
+                    val = val + cos_c * trig[j][0]
+                if sin_c:
+                    val = val + sin_c * trig[j][1]
+            out[m] = val
+        return out
+
     def vanishing_order(self, tol: float = 1e-12) -> int:
         """The number of leading derivatives that vanish at ``t = 0`` (``alpha^{(i)}(0) = 0``)."""
         scale = np.sum(np.abs(self.coeffs))
@@ -199,6 +217,27 @@ class SmoothStep:
         out = np.zeros(t.shape)
         for i in range(m + 1):
             out = out + math.comb(m, i) * self._step(t, i) * self.times(t, m - i)
+        return out
+
+    def evaluate(self, t: np.ndarray, orders: range | list[int]) -> dict[int, np.ndarray]:
+        """``{m: alpha^{(m)}(t)}`` for several orders (Leibniz rule with ``times``)."""
+        t = np.asarray(t, dtype=np.float64)
+        orders = list(orders)
+        top = max(orders)
+        if t.size and t.min() >= self.rise:  # after the rise: the step is 1, its derivatives 0
+            steps = {i: (np.ones(t.shape) if i == 0 else None) for i in range(top + 1)}
+        else:
+            steps = {i: self._step(t, i) for i in range(top + 1)}
+        if self.times is None:
+            return {m: steps[m] if steps[m] is not None else np.zeros(t.shape) for m in orders}
+        factors = self.times.evaluate(t, range(top + 1))
+        out = {}
+        for m in orders:
+            val = np.zeros(t.shape)
+            for i in range(m + 1):
+                if steps[i] is not None:
+                    val = val + math.comb(m, i) * steps[i] * factors[m - i]
+            out[m] = val
         return out
 
     def vanishing_order(self, tol: float = 1e-12) -> int:
