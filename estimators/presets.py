@@ -24,11 +24,12 @@ switches:
   correctly. While the pendulum *sticks* under a varying input, ``F = a0 sin y - u``
   varies too and the model does not hold: windows over such phases are inconsistent.
 
-Filter design (all rows inside the dwell bound): ``N = n + 1`` boxes (the rows ``s h``
-of the rectangular pencil need ``N >= n + 1``), a second row delayed by 0.12 of the
-support ``S`` (just under the dwell bound), knots filling the rest, rounded down to whole
-samples; ``alpha_1`` a ``C^n`` smooth step rising over one support (it annihilates the
-initial conditions, eq. 6, and is 1 afterwards, so no switch falls on a zero of it) and
+Filter design (all rows inside the dwell bound): ``N = n + 1`` boxes (``n + 2`` for the
+pendulum; the rows ``s h`` of the rectangular pencil need ``N >= n + 1``), a second row
+delayed by a fraction (:data:`DESIGN`) of the support ``S`` (just under the dwell bound),
+knots filling the rest, rounded down to whole samples; ``alpha_1`` a ``C^n`` smooth step
+rising over one support (it annihilates the initial conditions, eq. 6, and is 1
+afterwards, so no switch falls on a zero of it) and
 ``alpha_2`` the same step times ``sin(omega t)`` with a period of 3 supports. These were
 chosen by measurement at the seed's noise levels (``scripts/bench_estimators.py``): the
 seed's ``sin^p`` pairs and longer delays gave 2-5x larger errors.
@@ -46,7 +47,16 @@ from .filters import BSplineFilter, FilterDesignError
 from .model import ModelDescription, Term
 from .modulating import ModulatingFunction, SmoothStep
 
-DELAY_FRACTION = 0.12  # delay of the second row, as a fraction of the support
+# Per model: (filter order N - model order n, delay of the second row as a fraction of
+# the support), chosen by measurement at the seed's noise levels
+# (benchmarks/bench_estimators.py): the pendulum's third derivative wants a smoother
+# kernel (N = n + 2) and a longer delay; the others do best with N = n + 1.
+DESIGN = {
+    "thermostat": (1, 0.12),
+    "bouncing-ball": (1, 0.12),
+    "rocking-block": (1, 0.12),
+    "friction-pendulum": (2, 0.25),
+}
 ALPHA_PERIOD = 3.0  # period of alpha_2's sine, in supports
 
 MODELS = ("thermostat", "bouncing-ball", "rocking-block", "friction-pendulum")
@@ -121,8 +131,17 @@ def model_description(
     raise ValueError(f"model must be one of {MODELS}, actual value: {name!r}")
 
 
-def design(order: int, dt: float, dwell: float) -> EstimatorConfig:
+def design(
+    order: int, dt: float, dwell: float, extra_order: int = 1, delay_fraction: float = 0.12
+) -> EstimatorConfig:
     """Filters and modulating functions for a model of order ``n`` (see module doc).
+
+    Args:
+        order: Model order ``n``.
+        dt: Sample period [s].
+        dwell: Lower bound on the dwell time [s]; the support ends just before it.
+        extra_order: ``N - n`` >= 1 (the rectangular pencil's ``s h`` rows need 1).
+        delay_fraction: Delay of the second row as a fraction of the support.
 
     Raises:
         FilterDesignError: If the sampling is too coarse for the dwell bound.
@@ -131,9 +150,14 @@ def design(order: int, dt: float, dwell: float) -> EstimatorConfig:
         raise FilterDesignError(f"dwell must be finite and > 0 [s], actual value: {dwell!r}")
     if not (0 < dt < math.inf):
         raise FilterDesignError(f"dt must be finite and > 0 [s], actual value: {dt!r}")
-    n_box = order + 1
+    if extra_order < 1 or not (0 < delay_fraction < 1):
+        raise FilterDesignError(
+            f"extra_order must be >= 1 and delay_fraction in (0, 1), actual values: "
+            f"{extra_order!r}, {delay_fraction!r}"
+        )
+    n_box = order + extra_order
     support = dwell * (1 - 1e-9)
-    lag = math.floor(DELAY_FRACTION * support / dt + 1e-9)
+    lag = math.floor(delay_fraction * support / dt + 1e-9)
     d = math.floor((support - lag * dt) / (n_box * dt) + 1e-9)
     if d < 2 or lag < 1:
         raise FilterDesignError(
@@ -199,7 +223,7 @@ def make_estimator(
             raise ValueError(f"known m must be finite and > 0 [kg], actual value: {m!r}")
         known["m_inv"] = 1.0 / m
     dwell = DEFAULT_DWELL[name] if dwell is None else float(dwell)
-    config = design(model.order, dt, dwell) if config is None else config
+    config = design(model.order, dt, dwell, *DESIGN[name]) if config is None else config
     check_support(config, dwell)
     report = {"m_inv": ("m", -1.0)} if with_input else None
     return AnnihilationEstimator(model, config, dt, known=known or None, report=report)
