@@ -13,6 +13,8 @@ from __future__ import annotations
 import argparse
 import math
 import time
+from collections.abc import Callable
+from typing import NamedTuple
 
 import gymnasium as gym
 import numpy as np
@@ -20,43 +22,40 @@ import numpy as np
 import impulsive_gym.envs  # noqa: F401  (registers the ids)
 from impulsive_gym.estimators import make_estimator
 
-# plant: (env id, unknown, true value, dt [s], duration [s], noise kind, noise level as a
-#         fraction of max|y|, reset options, input)
+
+class Case(NamedTuple):
+    """One benchmark record: a plant, its truth, sampling, noise and excitation."""
+
+    env_id: str
+    name: str  # the estimated unknown
+    truth: float
+    dt: float  # [s]
+    duration: float  # [s]
+    noise: str  # "gaussian" or "uniform" (the seed's "+/- x % max(y)")
+    level: float  # noise std (gaussian) or half-width (uniform) as a fraction of max|y|
+    options: dict | None  # reset options (None: the env's random start)
+    policy: Callable[[float], float] | None  # input [physical units] as a function of t
+
+
+def seed_input(t: float) -> float:
+    """The seed's pendulum excitation 0.12 sin(0.2 t) cos(0.1 t) [rad/s^2]."""
+    return 0.12 * math.sin(0.2 * t) * math.cos(0.1 * t)
+
+
+# The thermostat starts where the env's reset puts it (the seed draws the thresholds too);
+# the ball is dropped from 10 m so that its flights stay longer than the dwell bound for
+# 9 s; the block is released at 0.15 rad; the pendulum follows the seed's Sec. 5.2.
 CASES = {
-    "thermostat": (
-        "impulsive/Thermostat-v0",
-        "a",
-        1.3,
-        0.02,
-        60.0,
-        "gaussian",
-        0.03,
-        {"y0": 2.5, "q0": 1},
-        None,
+    "thermostat": Case(
+        "impulsive/Thermostat-v0", "a", 1.3, 0.02, 60.0, "gaussian", 0.03, None, None
     ),
-    "bouncing-ball": (
-        "impulsive/BouncingBall-v0",
-        "g",
-        9.81,
-        0.02,
-        3.5,
-        "gaussian",
-        0.03,
-        {"y0": 2.0},
-        None,
+    "bouncing-ball": Case(
+        "impulsive/BouncingBall-v0", "g", 9.81, 0.02, 9.0, "gaussian", 0.03, {"y0": 10.0}, None
     ),
-    "rocking-block": (
-        "impulsive/RockingBlock-v0",
-        "p2",
-        4.0,
-        0.005,
-        3.0,
-        "gaussian",
-        0.03,
-        {"theta0": 0.15},
-        None,
+    "rocking-block": Case(
+        "impulsive/RockingBlock-v0", "p2", 4.0, 0.005, 3.0, "gaussian", 0.03, {"theta0": 0.15}, None
     ),
-    "friction-pendulum": (
+    "friction-pendulum": Case(
         "impulsive/FrictionPendulum-v0",
         "a0",
         0.2,
@@ -65,7 +64,7 @@ CASES = {
         "uniform",
         0.04,
         {"y0": 0.5},
-        lambda t: 0.12 * math.sin(0.2 * t) * math.cos(0.1 * t),
+        seed_input,
     ),
 }
 
@@ -106,10 +105,10 @@ def time_to_2pct(t: np.ndarray, est: np.ndarray, truth: float) -> float:
 
 
 # The a-priori lower bound on the dwell time given to the estimator [s], from the records:
-# the thermostat's bands keep switches >= 1.07 s apart; the ball dropped from 2 m flies
-# >= 0.52 s during the first 3.5 s; the block released at 0.15 rad rocks >= 0.99 s
+# the thermostat's bands keep switches >= 1.07 s apart; the ball dropped from 10 m flies
+# >= 0.93 s during the first 9 s; the block released at 0.15 rad rocks >= 0.99 s
 # between impacts during 3 s; the pendulum's reversals are >= 5.77 s apart.
-DWELL = {"thermostat": 1.0, "bouncing-ball": 0.5, "rocking-block": 0.8, "friction-pendulum": 5.5}
+DWELL = {"thermostat": 1.0, "bouncing-ball": 0.9, "rocking-block": 0.8, "friction-pendulum": 5.5}
 
 
 def main() -> None:
