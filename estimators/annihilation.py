@@ -54,7 +54,7 @@ import numpy as np
 
 from .filters import BSplineBank, BSplineFilter, DelayLine, FilterDesignError
 from .model import ModelDescription
-from .modulating import ModulatingFunction
+from .modulating import ModulatingFunction, scalar_derivatives
 
 CHUNK = 16384  # samples per block of the batch path (bounds its memory)
 
@@ -225,6 +225,13 @@ class AnnihilationCore:
         # serve the choice of the pointwise eigenvalue (rectangular pencil) only.
         square = [r for r, (e, _) in enumerate(self.rows) if e == 0]
         self.minors = list(itertools.combinations(square, 2))
+        # Precomputed for the per-sample path (step).
+        n_rows = len(self.rows)
+        self._flat_combos = [
+            ((p * n_rows + r) * 2 + j, (k, lag_i), s, w) for p, r, j, k, lag_i, s, w in self.combos
+        ]
+        self._g_fns = [(label, model.g_of(label)) for label in model.labels]
+        self._top = max(m for _, _, m in self.signals)
         self.reset()
 
     def reset(self) -> None:
@@ -239,6 +246,7 @@ class AnnihilationCore:
         }
         m = len(self.monomials)
         self.G = np.zeros((m, m))
+        self._ls: dict | None = None  # the state as plain lists while step() owns it
         self.last_y = math.nan
         self.last_u = 0.0
         self.n_missing = 0
@@ -268,6 +276,7 @@ class AnnihilationCore:
         Returns:
             ``Q`` of shape ``(P + 1, R, 2, n)`` and the running ``G``, shape ``(n, M, M)``.
         """
+        self._to_arrays()
         y = np.array(y, dtype=np.float64)
         u = np.array(u, dtype=np.float64)
         for arr, last, name in ((y, "last_y", "y"), (u, "last_u", "u")):
@@ -299,6 +308,144 @@ class AnnihilationCore:
         G = np.cumsum(inc, axis=0)
         self.G = G[-1].copy()
         self.n += n
+        return Q, G
+
+    # ------------------------------------------------------------------ per sample
+
+    def _to_lists(self) -> None:
+        """Move the state into plain lists for :meth:`step`.
+
+        A delay line becomes a ring of ``length`` slots, each slot the list of all
+        channels' values at one sample (oldest at the ring index), so a push moves one
+        object whatever the number of channels.
+        """
+        b = self.bank
+
+        def ring(line: DelayLine) -> list:
+            return [line.buf.T.tolist(), 0]
+
+        self._ls = {
+            "prev": [p.tolist() for p in b.prev],
+            "acc": [a.tolist() for a in b.acc],
+            "inc": [ring(line) for line in b.inc_lines],
+            "comb": {k: [ring(line) for line in lines] for k, lines in b.comb_lines.items()},
+            "blag": {k: ring(line) for k, line in b.lag_lines.items()},
+            "rlag": {key: ring(line) for key, line in self.lag_lines.items()},
+            "G": self.G.tolist(),
+        }
+
+    def _to_arrays(self) -> None:
+        """Move the state back from lists into the arrays of :meth:`process`."""
+        ls, self._ls = self._ls, None
+        if ls is None:
+            return
+        n_sig = len(self.signals)
+
+        def buf(ring: list) -> np.ndarray:
+            slots, i = ring
+            if not slots:
+                return np.zeros((n_sig, 0))
+            return np.array(slots[i:] + slots[:i]).T.copy()
+
+        b = self.bank
+        b.prev = [np.array(p) for p in ls["prev"]]
+        b.acc = [np.array(a) for a in ls["acc"]]
+        for line, ring in zip(b.inc_lines, ls["inc"], strict=True):
+            line.buf = buf(ring)
+        for k, lines in b.comb_lines.items():
+            for line, ring in zip(lines, ls["comb"][k], strict=True):
+                line.buf = buf(ring)
+        for k, line in b.lag_lines.items():
+            line.buf = buf(ls["blag"][k])
+        for key, line in self.lag_lines.items():
+            line.buf = buf(ls["rlag"][key])
+        self.G = np.array(ls["G"])
+
+    @staticmethod
+    def _push(ring: list, values: list[float]) -> list[float]:
+        """Push one sample (all channels) into a ring; return the one it held (delayed)."""
+        slots, i = ring
+        if not slots:
+            return values
+        old = slots[i]
+        slots[i] = values
+        ring[1] = i + 1 if i + 1 < len(slots) else 0
+        return old
+
+    def step(self, t: float, y: float, u: float) -> tuple[list[float], list[list[float]]]:
+        """:meth:`process` for one sample, in plain floats (same arithmetic, no numpy calls).
+
+        Returns:
+            The pencil ``Q`` at this sample as a flat list (index ``(p R + r) 2 + j``) and
+            the accumulator ``G`` as nested lists.
+        """
+        if self._ls is None:
+            self._to_lists()
+        ls = self._ls
+        if not math.isfinite(y):
+            self.n_missing += 1
+            y = 0.0 if math.isnan(self.last_y) else self.last_y
+        if not math.isfinite(u):
+            u = self.last_u
+        self.last_y, self.last_u = y, u
+        g = {label: float(fn(np.float64(u), np.float64(y))) for label, fn in self._g_fns}
+        alpha = [scalar_derivatives(a, t, self._top) for a in self.config.alphas]
+        z = [alpha[j][m] * g[label] for label, j, m in self.signals]
+        bank = self.bank
+        half_dt = 0.5 * self.dt
+        stages = [z]
+        for j in range(bank.n_box):
+            x = stages[-1]
+            prev, acc = ls["prev"][j], ls["acc"][j]
+            if bank.started:
+                inc = [(xc + pc) * half_dt for xc, pc in zip(x, prev, strict=True)]
+            else:
+                inc = [0.0] * len(x)
+            ls["prev"][j] = list(x)
+            old = self._push(ls["inc"][j], inc)
+            out = [a + (i - o) for a, i, o in zip(acc, inc, old, strict=True)]
+            ls["acc"][j] = out
+            stages.append(out)
+        bank.started = True
+        outputs = {}
+        for k in bank.derivatives:
+            v = stages[bank.order - k]
+            for ring in ls["comb"][k]:
+                v = [a - b for a, b in zip(v, self._push(ring, v), strict=True)]
+            outputs[k] = self._push(ls["blag"][k], v)
+        push = self._push
+        lagged = {key: push(ring, outputs[key[0]]) for key, ring in ls["rlag"].items()}
+        n_rows = len(self.rows)
+        Q = [0.0] * (self.n_groups * n_rows * 2)
+        for idx, key, s, w in self._flat_combos:
+            Q[idx] = Q[idx] + w * lagged[key][s]
+
+        def q(p: int, r: int, j: int) -> float:
+            return Q[(p * n_rows + r) * 2 + j]
+
+        V = []
+        for r1, r2 in self.minors:
+            row = []
+            for p, qq in self.monomials:
+                if p == qq:
+                    row.append(q(p, r1, 0) * q(p, r2, 1) - q(p, r1, 1) * q(p, r2, 0))
+                else:
+                    row.append(
+                        q(p, r1, 0) * q(qq, r2, 1)
+                        + q(qq, r1, 0) * q(p, r2, 1)
+                        - q(p, r1, 1) * q(qq, r2, 0)
+                        - q(qq, r1, 1) * q(p, r2, 0)
+                    )
+            V.append(row)
+        G = ls["G"]
+        m = len(self.monomials)
+        for a in range(m):
+            for b in range(m):
+                inc_ab = V[0][a] * V[0][b]
+                for row in V[1:]:
+                    inc_ab = inc_ab + row[a] * row[b]
+                G[a][b] = G[a][b] + inc_ab
+        self.n += 1
         return Q, G
 
     def _minor_coeffs(self, Q: np.ndarray) -> np.ndarray:
@@ -413,6 +560,46 @@ def solve_accumulator(
     f = np.einsum("nb,nbc,nc->n", phi, G, phi)
     normal = np.einsum("nbp,nbc,ncq->npq", jac, G, jac)
     return theta, f, normal
+
+
+def _quartic_argmin_scalar(G: list[list[float]]) -> float:
+    """The one-unknown case of :func:`solve_accumulator` for one accumulator, in floats.
+
+    The real roots of the monic cubic ``f'/4`` by the trigonometric or Cardano formula,
+    polished by Newton steps; NaN while ``G`` carries no information.
+    """
+    scale = max(abs(x) for row in G for x in row)
+    if not (math.isfinite(scale) and scale > 0):
+        return math.nan
+    g00, g01, g02 = G[0][0] / scale, G[0][1] / scale, G[0][2] / scale
+    g11, g12, g22 = G[1][1] / scale, G[1][2] / scale, G[2][2] / scale
+    if not g22 > 1e-300:
+        return math.nan
+    c2, c1, c0 = 1.5 * g12 / g22, 0.5 * (2 * g02 + g11) / g22, 0.5 * g01 / g22
+    p = c1 - c2 * c2 / 3.0
+    q = 2.0 * c2**3 / 27.0 - c2 * c1 / 3.0 + c0
+    disc = (q / 2.0) ** 2 + (p / 3.0) ** 3
+    if disc > 0:
+        sq = math.sqrt(disc)
+        roots = [math.cbrt(-q / 2.0 + sq) + math.cbrt(-q / 2.0 - sq) - c2 / 3.0]
+    else:
+        r = math.sqrt(max(-p / 3.0, 0.0))
+        arg = 0.0 if r == 0 else max(-1.0, min(1.0, -q / (2.0 * r**3)))
+        phi = math.acos(arg)
+        roots = [2 * r * math.cos((phi - 2 * math.pi * k) / 3.0) - c2 / 3.0 for k in range(3)]
+    polished = []
+    for x in roots:
+        for _ in range(3):
+            d = 3 * x * x + 2 * c2 * x + c1
+            if d == 0:
+                break
+            x -= (((x + c2) * x + c1) * x + c0) / d
+        polished.append(x)
+
+    def f(a: float) -> float:
+        return g00 + a * (2 * g01 + a * ((2 * g02 + g11) + a * (2 * g12 + a * g22)))
+
+    return min(polished, key=f)
 
 
 def pointwise_eigenvalues(Q: np.ndarray, n_square: int = 2) -> np.ndarray:
@@ -536,10 +723,19 @@ class AnnihilationEstimator:
     def _estimate(self, G: np.ndarray, Q_last: np.ndarray) -> Estimate:
         theta, f, normal = solve_accumulator(G[None], self.core.monomials, len(self.unknowns))
         th = theta[0]
+        gamma, zeta = self._gamma_zeta(
+            Q_last, np.nan_to_num(th)[None, :].repeat(Q_last.shape[-1], 0)
+        )
+        return self._finish(th, float(f[0]), normal[0], float(gamma[-1]), float(zeta[-1]))
+
+    def _finish(
+        self, th: np.ndarray, f: float, normal: np.ndarray, gamma: float, zeta: float
+    ) -> Estimate:
+        """The :class:`Estimate` from the minimiser, the objective and its normal matrix."""
         n_eq = max(self.core.n * len(self.core.minors) - len(th), 1)
         rel = {}
         try:
-            cov = np.linalg.inv(normal[0]) * (f[0] / n_eq)
+            cov = np.linalg.inv(normal) * (f / n_eq)
             se = np.sqrt(np.maximum(np.diag(cov), 0.0))
         except np.linalg.LinAlgError:
             se = np.full(len(th), np.inf)
@@ -554,16 +750,54 @@ class AnnihilationEstimator:
             and np.all(np.isfinite(th))
             and all(r < self.identifiable_rtol for r in rel.values())
         )
-        params = {k: float(v[0]) for k, v in self._params(theta).items()}
-        gamma, zeta = self._gamma_zeta(
-            Q_last, np.nan_to_num(th)[None, :].repeat(Q_last.shape[-1], 0)
+        params = {k: float(v[0]) for k, v in self._params(np.asarray(th)[None, :]).items()}
+        return Estimate(params, identifiable, rel, gamma, zeta, self.core.n, self.core.n_missing)
+
+    def _estimate_scalar(self, G: list[list[float]], Q: list[float]) -> Estimate:
+        """:meth:`_estimate` for one unknown, in plain floats (the online path)."""
+        a = _quartic_argmin_scalar(G)
+        if math.isfinite(a):
+            phi = (1.0, a, a * a)
+            dphi = (0.0, 1.0, 2.0 * a)
+            f = 0.0
+            normal = 0.0
+            for i in range(3):
+                gi = G[i]
+                f += phi[i] * (gi[0] * phi[0] + gi[1] * phi[1] + gi[2] * phi[2])
+                normal += dphi[i] * (gi[1] * dphi[1] + gi[2] * dphi[2])
+        else:
+            f, normal = math.nan, math.nan
+        # gamma and zeta of P(theta, t) = Q_0 + theta Q_1 at this sample
+        n_rows = len(self.core.rows)
+        a0 = a if math.isfinite(a) else 0.0
+        p0 = [Q[(0 * n_rows + r) * 2 + 0] + a0 * Q[(1 * n_rows + r) * 2 + 0] for r in range(n_rows)]
+        p1 = [Q[(0 * n_rows + r) * 2 + 1] + a0 * Q[(1 * n_rows + r) * 2 + 1] for r in range(n_rows)]
+        gamma = math.sqrt(sum(x * x for x in p0) + sum(x * x for x in p1))
+        den = sum(x * x for x in p1)
+        cross = sum(x * z for x, z in zip(p0, p1, strict=True))
+        zeta = cross / den if gamma > 0 and den else math.nan
+        # _finish for one unknown without numpy calls (same formulas)
+        n_eq = max(self.core.n * len(self.core.minors) - 1, 1)
+        name = self.unknowns[0]
+        try:
+            se = math.sqrt(max((f / n_eq) / normal, 0.0))
+        except (ZeroDivisionError, ValueError):
+            se = math.inf
+        rel = se / abs(a) if a else math.inf
+        value = a
+        if name in self.report:
+            name, power = self.report[name]
+            rel *= abs(power)
+            value = a**power if a else math.inf
+        identifiable = (
+            self.core.n >= self.min_samples and math.isfinite(a) and rel < self.identifiable_rtol
         )
         return Estimate(
-            params,
+            {name: float(value)},
             identifiable,
-            rel,
-            float(gamma[-1]),
-            float(zeta[-1]),
+            {name: rel},
+            gamma,
+            zeta,
             self.core.n,
             self.core.n_missing,
         )
@@ -580,6 +814,18 @@ class AnnihilationEstimator:
 
     def update(self, t: float, y: float, u: float | None = None) -> Estimate:
         """Process one sample at time ``t`` [s] (``t = n dt``); return the running estimate."""
+        if len(self.unknowns) == 1:
+            # the per-sample path: the same checks and arithmetic in plain floats
+            if u is None and self.model.uses_input:
+                raise EstimatorInputError(f"model {self.model.name!r} needs the input u")
+            expected = self.core.n * self.dt
+            if not abs(float(t) - expected) <= 1e-6 * self.dt + 1e-9 * abs(expected):
+                raise EstimatorInputError(
+                    f"samples must be uniform with dt = {self.dt!r} s from t = 0: sample "
+                    f"{self.core.n} has t = {float(t)!r}, expected {expected!r}"
+                )
+            Q, G = self.core.step(expected, float(y), 0.0 if u is None else float(u))
+            return self._estimate_scalar(G, Q)
         tt, yy, uu = self._check(np.array([t]), np.array([y]), None if u is None else np.array([u]))
         Q, G = self.core.process(tt, yy, uu)
         return self._estimate(G[-1], Q)

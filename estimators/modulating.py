@@ -114,8 +114,10 @@ class ModulatingFunction:
     def evaluate(self, t: np.ndarray, orders: range | list[int]) -> dict[int, np.ndarray]:
         """``{m: alpha^{(m)}(t)}`` for several orders, sharing the sines and cosines."""
         t = np.asarray(t, dtype=np.float64)
-        trig = {j: (np.cos(j * self.omega * t), np.sin(j * self.omega * t))
-                for j in range(1, self.degree + 1)}
+        trig = {
+            j: (np.cos(j * self.omega * t), np.sin(j * self.omega * t))
+            for j in range(1, self.degree + 1)
+        }
         out = {}
         for m in orders:
             self(t[:0], m)  # fills the coefficient cache
@@ -251,3 +253,50 @@ class SmoothStep:
 
     def __repr__(self) -> str:
         return f"SmoothStep({self.name})"
+
+
+def scalar_derivatives(alpha: ModulatingFunction | SmoothStep, t: float, top: int) -> list[float]:
+    """``[alpha(t), alpha'(t), ..., alpha^{(top)}(t)]`` for one time [s], in plain floats.
+
+    The per-sample path of the online estimator; the same formulas as ``evaluate``.
+    """
+    if isinstance(alpha, ModulatingFunction):
+        out = []
+        trig = [
+            (math.cos(j * alpha.omega * t), math.sin(j * alpha.omega * t))
+            for j in range(1, alpha.degree + 1)
+        ]
+        for m in range(top + 1):
+            if m not in alpha._cache:
+                alpha(np.empty(0), m)  # fills the coefficient cache
+            const, harmonics = alpha._cache[m]
+            val = const
+            for j, cos_c, sin_c in harmonics:
+                cj, sj = trig[j - 1]
+                if cos_c:
+                    val = val + cos_c * cj
+                if sin_c:
+                    val = val + sin_c * sj
+            out.append(val)
+        return out
+    x = t / alpha.rise
+    if x >= 1.0 and alpha.times is not None:
+        return scalar_derivatives(alpha.times, t, top)  # the step is 1, its derivatives 0
+    if x >= 1.0:
+        steps = [1.0] + [0.0] * top
+    else:
+        xc = min(max(x, 0.0), 1.0)
+        steps = []
+        for i in range(top + 1):
+            c = alpha._coeffs(i)
+            val = float(c[-1])
+            for ci in c[-2::-1]:
+                val = val * xc + float(ci)
+            steps.append(val if (i > 0 or x > 0.0) else 0.0)
+    if alpha.times is None:
+        return steps
+    factors = scalar_derivatives(alpha.times, t, top)
+    return [
+        sum(math.comb(m, i) * steps[i] * factors[m - i] for i in range(m + 1))
+        for m in range(top + 1)
+    ]

@@ -134,6 +134,26 @@ def test_online_equals_batch_and_chunks_equal_one_call():
     np.testing.assert_array_equal(last.params["a"], batch.params["a"][lo:])
 
 
+@pytest.mark.parametrize("model", ["rocking-block", "friction-pendulum"])
+def test_mixing_update_and_run_equals_one_batch(model):
+    rng = np.random.default_rng(3)
+    n = 1500
+    t = np.arange(n) * 0.02
+    y = np.sin(0.7 * t) + 0.01 * rng.normal(size=n)
+    u = np.cos(0.3 * t)
+    batch = make_estimator(model, 0.02, dwell=2.0).run(t, y, u).params
+    mixed = make_estimator(model, 0.02, dwell=2.0)
+    out = []
+    for lo, hi, online in ((0, 300, True), (300, 800, False), (800, 1100, True), (1100, n, False)):
+        if online:
+            out += [mixed.update(t[i], y[i], u[i]).params for i in range(lo, hi)]
+        else:
+            run = mixed.run(t[lo:hi], y[lo:hi], u[lo:hi]).params
+            out += [{k: v[i] for k, v in run.items()} for i in range(hi - lo)]
+    for name, values in batch.items():
+        np.testing.assert_allclose([o[name] for o in out], values, rtol=1e-10, atol=0)
+
+
 @pytest.mark.slow
 def test_online_equals_batch_on_1e5_samples():
     rng = np.random.default_rng(1)
