@@ -150,12 +150,16 @@ def main() -> None:
         online_us = {}
         for mult in (1, 10):
             est = make_estimator(model, dt, dwell=dwell * mult)
-            n_on = 400  # the cost per sample does not depend on the values
+            # Steady state: time 400 samples after the modulating step has risen (one
+            # support); the cost per sample does not depend on the values.
+            warm = est.min_samples
+            n_on = warm + 400
             y_on, u_on = np.resize(y, n_on), np.resize(u, n_on)
-            start = time.perf_counter()
             for k in range(n_on):
+                if k == warm:
+                    start = time.perf_counter()
                 est.update(k * dt, y_on[k], u_on[k] if est.model.uses_input else None)
-            online_us[mult] = 1e6 * (time.perf_counter() - start) / n_on
+            online_us[mult] = 1e6 * (time.perf_counter() - start) / (n_on - warm)
         label = f"{kind} {100 * level:g}%"
         print(
             f"{model:18s} {dwell:9g} {label:>14s} {clean:11.2e} {100 * np.median(errors):7.2f}% "

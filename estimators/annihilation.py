@@ -185,7 +185,7 @@ class AnnihilationCore:
             )
         for alpha in config.alphas:
             alpha.check_annihilates(n)
-        self.D, _ = filt.samples(self.dt)
+        filt.samples(self.dt)  # the knots must lie on the sampling grid
         self.lags = [
             BSplineFilter(1, filt.knot, tau).samples(self.dt)[1] for tau in config.row_delays
         ]
@@ -198,7 +198,6 @@ class AnnihilationCore:
         ]
         self.sig_index = {s: i for i, s in enumerate(self.signals)}
         self.kmax = n + max(config.extra)
-        self.n_box = filt.order
         # Combination weights: Q[p, r, j] = sum of w * lagged bank[k][signal].
         groups = ["__known__", *self.unknowns]
         self.n_groups = len(groups)
@@ -254,12 +253,8 @@ class AnnihilationCore:
     # ------------------------------------------------------------------ pieces
 
     def _signals(self, t: np.ndarray, u: np.ndarray, y: np.ndarray) -> np.ndarray:
-        g = {
-            label: np.asarray(self.model.g_of(label)(u, y), dtype=np.float64)
-            for label in self.model.labels
-        }
-        top = max(m for _, _, m in self.signals)
-        alpha = [a.evaluate(t, range(top + 1)) for a in self.config.alphas]
+        g = {label: np.asarray(fn(u, y), dtype=np.float64) for label, fn in self._g_fns}
+        alpha = [a.evaluate(t, range(self._top + 1)) for a in self.config.alphas]
         out = np.empty((len(self.signals), len(t)))
         for i, (label, j, m) in enumerate(self.signals):
             np.multiply(alpha[j][m], g[label], out=out[i])
