@@ -145,7 +145,10 @@ class AnnihilationCore:
     """Chunked evaluation of the pencil and of the least-squares accumulator.
 
     The state carried between chunks (box sums, delay lines, ``G``) makes processing in
-    chunks give the same numbers as one call; a chunk of one sample is the online update.
+    chunks give the same numbers as one call. :meth:`process` evaluates a chunk with
+    numpy; :meth:`step` evaluates one sample with the same recursions, in the same order,
+    on plain floats (numpy's per-call overhead would dominate a one-sample chunk). The
+    state moves between the two representations when the caller alternates.
 
     Args:
         model: The class-(8) model.
@@ -637,8 +640,11 @@ def pointwise_eigenvalues(Q: np.ndarray, n_square: int = 2) -> np.ndarray:
 class AnnihilationEstimator:
     """Online and batch switch-agnostic estimator of a class-(8) model.
 
-    ``update`` and ``run`` share :class:`AnnihilationCore` (``update`` is a chunk of one
-    sample), so they give the same numbers; the cost per sample is constant.
+    ``update`` (one sample, :meth:`AnnihilationCore.step`) and ``run`` (blocks,
+    :meth:`AnnihilationCore.process`) share one core, its tables and its state, and give
+    the same numbers (tested to 1e-10, also when alternated); the cost per sample is
+    constant, whatever the window length. Several unknowns take the block path in
+    ``update`` too.
 
     Args:
         model: The class-(8) model.
