@@ -38,7 +38,9 @@ generalized eigenvalues of the square pencil (eq. 26; rows ``e = 0``), chosen by
 smallest singular value of the rectangular one (rows ``e = 0, 1``; end of Sec. 4.4),
 and ``zeta``, ``gamma`` are kept as diagnostics.
 
-Shapes: a chunk of ``n`` samples gives ``Q`` of shape ``(P + 1, R, 2, n)`` and ``G`` of
+Shapes: a chunk of ``n`` samples gives ``Q`` of shape ``(P + 1, R, J, n)`` (``J >= 2``
+modulating functions: with more than two the rank-one condition gives a minor for every
+pair of columns too) and ``G`` of
 shape ``(M, M)`` with ``M = (P + 1)(P + 2) / 2`` monomials. Times are ``t_n = t_0 + n dt``
 with ``t_0 = 0`` (the origin the modulating functions refer to).
 """
@@ -54,7 +56,7 @@ import numpy as np
 
 from .filters import BSplineBank, BSplineFilter, DelayLine, FilterDesignError
 from .model import ModelDescription
-from .modulating import ModulatingFunction, scalar_derivatives
+from .modulating import ModulatingFunction, SmoothStep, scalar_derivatives
 
 CHUNK = 16384  # samples per block of the batch path (bounds its memory)
 
@@ -72,13 +74,14 @@ class EstimatorConfig:
         row_delays: Delays ``tau_r`` [s] of the filter rows (two for the square pencil).
         extra: Extra derivative orders ``e`` of the rows; rows are all pairs
             ``(e, tau)``, the ``e = 0`` ones forming the square pencil.
-        alphas: The two modulating functions.
+        alphas: The modulating functions (at least two; ``zeta`` is the ratio of the
+            first two).
     """
 
     filt: BSplineFilter
     row_delays: tuple[float, ...]
     extra: tuple[int, ...]
-    alphas: tuple[ModulatingFunction, ModulatingFunction]
+    alphas: tuple[ModulatingFunction | SmoothStep, ...]
 
     @property
     def support(self) -> float:
@@ -87,8 +90,8 @@ class EstimatorConfig:
 
     @property
     def rows(self) -> tuple[tuple[int, float], ...]:
-        """The filter rows ``(e, tau)``."""
-        return tuple((e, tau) for e in self.extra for tau in self.row_delays)
+        """The filter rows ``(e, tau)``, the square pencil's (``e = 0``) first."""
+        return tuple((e, tau) for e in sorted(self.extra) for tau in self.row_delays)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -100,8 +103,9 @@ class Estimate:
         identifiable: Whether the accumulated equations pin the unknowns down (relative
             standard error below ``identifiable_rtol``).
         rel_stderr: Relative standard error of each unknown from the least squares.
-        gamma: ``||P(theta_hat, t)||_F`` at the last sample: zero when no switch lies in
-            the window (the loss of identifiability of ``zeta``, cf. eq. 25).
+        gamma: ``||P(theta_hat, t)||_F`` over the square pencil's rows at the last
+            sample: zero when no switch lies in the window (the loss of identifiability
+            of ``zeta``, cf. eq. 25).
         zeta: ``alpha_1(t_k) / alpha_2(t_k)`` of the switch in the window (eq. 15), NaN
             when ``gamma`` is zero.
         n_samples: Samples processed.
@@ -186,8 +190,13 @@ class AnnihilationCore:
                 f"{n + max(config.extra)} for a causal realisation (eq. 24), "
                 f"actual value: {filt.order}"
             )
+        if len(config.alphas) < 2:
+            raise ValueError(
+                f"at least two modulating functions are needed, actual count: {len(config.alphas)}"
+            )
         for alpha in config.alphas:
             alpha.check_annihilates(n)
+        self.n_cols = len(config.alphas)
         filt.samples(self.dt)  # the knots must lie on the sampling grid
         self.lags = [
             BSplineFilter(1, filt.knot, tau).samples(self.dt)[1] for tau in config.row_delays
@@ -196,7 +205,7 @@ class AnnihilationCore:
         self.signals = [
             (label, j, m)
             for label in model.labels
-            for j in range(2)
+            for j in range(self.n_cols)
             for m in range(model.max_order(label) + 1)
         ]
         self.sig_index = {s: i for i, s in enumerate(self.signals)}
@@ -204,7 +213,12 @@ class AnnihilationCore:
         # Combination weights: Q[p, r, j] = sum of w * lagged bank[k][signal].
         groups = ["__known__", *self.unknowns]
         self.n_groups = len(groups)
+        if 0 not in config.extra:
+            raise ValueError(
+                f"extra must contain 0 (the square pencil), actual value: {config.extra!r}"
+            )
         self.rows = config.rows
+        self.n_square = len(config.row_delays)  # rows 0 .. n_square - 1 have e = 0
         self.combos: list[tuple[int, int, int, int, int, int, float]] = []
         for term in model.terms:
             if isinstance(term.coef, str) and term.coef not in known:
@@ -214,7 +228,7 @@ class AnnihilationCore:
                 scale = known[term.coef] if isinstance(term.coef, str) else float(term.coef)
             for r, (e, tau) in enumerate(self.rows):
                 lag_i = config.row_delays.index(tau)
-                for j in range(2):
+                for j in range(self.n_cols):
                     for m in range(term.order + 1):
                         w = scale * (-1) ** m * math.comb(term.order, m)
                         k = e + term.order - m
@@ -225,15 +239,21 @@ class AnnihilationCore:
         # The least squares uses the minors of the square pencil's rows (e = 0): the
         # derivative rows amplify the noise (measured: 5x the error at 3 % noise); they
         # serve the choice of the pointwise eigenvalue (rectangular pencil) only.
-        square = [r for r, (e, _) in enumerate(self.rows) if e == 0]
-        self.minors = list(itertools.combinations(square, 2))
-        # Precomputed for the per-sample path (step).
-        n_rows = len(self.rows)
+        self.minors = [
+            (r1, r2, c1, c2)
+            for r1, r2 in itertools.combinations(range(self.n_square), 2)
+            for c1, c2 in itertools.combinations(range(self.n_cols), 2)
+        ]
+        # The square rows' combinations (all that the least squares and gamma read), and
+        # their flat indices for the per-sample path (step).
+        self.square_combos = [c for c in self.combos if c[1] < self.n_square]
         self._flat_combos = [
-            ((p * n_rows + r) * 2 + j, (k, lag_i), s, w) for p, r, j, k, lag_i, s, w in self.combos
+            ((p * self.n_square + r) * self.n_cols + j, (k, lag_i), s, w)
+            for p, r, j, k, lag_i, s, w in self.square_combos
         ]
         self._g_fns = [(label, model.g_of(label)) for label in model.labels]
         self._top = max(m for _, _, m in self.signals)
+        self._triu = np.triu_indices(len(self.monomials))
         self.reset()
 
     def reset(self) -> None:
@@ -257,22 +277,28 @@ class AnnihilationCore:
 
     def _signals(self, t: np.ndarray, u: np.ndarray, y: np.ndarray) -> np.ndarray:
         g = {label: np.asarray(fn(u, y), dtype=np.float64) for label, fn in self._g_fns}
-        alpha = [a.evaluate(t, range(self._top + 1)) for a in self.config.alphas]
+        trig: dict = {}  # the sines and cosines, shared by the modulating functions
+        alpha = [a.evaluate(t, range(self._top + 1), trig) for a in self.config.alphas]
         out = np.empty((len(self.signals), len(t)))
         for i, (label, j, m) in enumerate(self.signals):
             np.multiply(alpha[j][m], g[label], out=out[i])
         return out
 
-    def process(self, t: np.ndarray, y: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def process(
+        self, t: np.ndarray, y: np.ndarray, u: np.ndarray, all_rows: bool = True
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Advance over one chunk.
 
         Args:
             t: Sample times [s], shape ``(n,)``, continuing the grid.
             y: Measured output, shape ``(n,)`` (NaN: replaced by the previous value).
             u: Input, shape ``(n,)``.
+            all_rows: Build ``Q`` for every row; otherwise for the square pencil's rows
+                only (all that ``G`` and ``gamma`` need; the state is the same).
 
         Returns:
-            ``Q`` of shape ``(P + 1, R, 2, n)`` and the running ``G``, shape ``(n, M, M)``.
+            ``Q`` of shape ``(P + 1, R, J, n)`` and the running upper triangle of ``G``,
+            shape ``(n, M (M + 1) / 2)`` (:meth:`expand` makes it whole).
         """
         self._to_arrays()
         y = np.array(y, dtype=np.float64)
@@ -297,16 +323,28 @@ class AnnihilationCore:
             for i in range(len(self.lags))
         }
         n = len(t)
-        Q = np.zeros((self.n_groups, len(self.rows), 2, n))
-        for p, r, j, k, lag_i, s, w in self.combos:
+        n_rows = len(self.rows) if all_rows else self.n_square
+        Q = np.zeros((self.n_groups, n_rows, self.n_cols, n))
+        for p, r, j, k, lag_i, s, w in self.combos if all_rows else self.square_combos:
             Q[p, r, j] += w * bank[(k, lag_i)][s]
         V = self._minor_coeffs(Q)  # (n_minors, M, n)
-        inc = np.einsum("aip,ajp->pij", V, V)
-        inc[0] += self.G
-        G = np.cumsum(inc, axis=0)
-        self.G = G[-1].copy()
+        # G is symmetric: accumulate its upper triangle only, expand where it is read.
+        iu, ju = self._triu
+        inc = np.sum(V[:, iu] * V[:, ju], axis=0).T  # (n, M (M + 1) / 2)
+        inc[0] += self.G[iu, ju]
+        Gu = np.cumsum(inc, axis=0)
+        self.G = self.expand(Gu[-1:])[0]
         self.n += n
-        return Q, G
+        return Q, Gu
+
+    def expand(self, Gu: np.ndarray) -> np.ndarray:
+        """Full symmetric accumulators ``(k, M, M)`` from upper triangles ``(k, M(M+1)/2)``."""
+        m = len(self.monomials)
+        iu, ju = self._triu
+        G = np.empty((len(Gu), m, m))
+        G[:, iu, ju] = Gu
+        G[:, ju, iu] = Gu
+        return G
 
     # ------------------------------------------------------------------ per sample
 
@@ -374,7 +412,7 @@ class AnnihilationCore:
         """:meth:`process` for one sample, in plain floats (same arithmetic, no numpy calls).
 
         Returns:
-            The pencil ``Q`` at this sample as a flat list (index ``(p R + r) 2 + j``) and
+            The pencil ``Q`` at this sample as a flat list (index ``(p R + r) J + j``) and
             the accumulator ``G`` as nested lists.
         """
         if self._ls is None:
@@ -413,26 +451,27 @@ class AnnihilationCore:
             outputs[k] = self._push(ls["blag"][k], v)
         push = self._push
         lagged = {key: push(ring, outputs[key[0]]) for key, ring in ls["rlag"].items()}
-        n_rows = len(self.rows)
-        Q = [0.0] * (self.n_groups * n_rows * 2)
+        n_rows = self.n_square
+        n_cols = self.n_cols
+        Q = [0.0] * (self.n_groups * n_rows * n_cols)
         for idx, key, s, w in self._flat_combos:
             Q[idx] = Q[idx] + w * lagged[key][s]
 
         def q(p: int, r: int, j: int) -> float:
-            return Q[(p * n_rows + r) * 2 + j]
+            return Q[(p * n_rows + r) * n_cols + j]
 
         V = []
-        for r1, r2 in self.minors:
+        for r1, r2, c1, c2 in self.minors:
             row = []
             for p, qq in self.monomials:
                 if p == qq:
-                    row.append(q(p, r1, 0) * q(p, r2, 1) - q(p, r1, 1) * q(p, r2, 0))
+                    row.append(q(p, r1, c1) * q(p, r2, c2) - q(p, r1, c2) * q(p, r2, c1))
                 else:
                     row.append(
-                        q(p, r1, 0) * q(qq, r2, 1)
-                        + q(qq, r1, 0) * q(p, r2, 1)
-                        - q(p, r1, 1) * q(qq, r2, 0)
-                        - q(qq, r1, 1) * q(p, r2, 0)
+                        q(p, r1, c1) * q(qq, r2, c2)
+                        + q(qq, r1, c1) * q(p, r2, c2)
+                        - q(p, r1, c2) * q(qq, r2, c1)
+                        - q(qq, r1, c2) * q(p, r2, c1)
                     )
             V.append(row)
         G = ls["G"]
@@ -449,16 +488,16 @@ class AnnihilationCore:
     def _minor_coeffs(self, Q: np.ndarray) -> np.ndarray:
         """Coefficients ``D_pq`` of every minor's determinant in the monomials."""
         out = np.empty((len(self.minors), len(self.monomials), Q.shape[-1]))
-        for a, (r1, r2) in enumerate(self.minors):
+        for a, (r1, r2, c1, c2) in enumerate(self.minors):
             for b, (p, q) in enumerate(self.monomials):
                 if p == q:
-                    out[a, b] = Q[p, r1, 0] * Q[p, r2, 1] - Q[p, r1, 1] * Q[p, r2, 0]
+                    out[a, b] = Q[p, r1, c1] * Q[p, r2, c2] - Q[p, r1, c2] * Q[p, r2, c1]
                 else:
                     out[a, b] = (
-                        Q[p, r1, 0] * Q[q, r2, 1]
-                        + Q[q, r1, 0] * Q[p, r2, 1]
-                        - Q[p, r1, 1] * Q[q, r2, 0]
-                        - Q[q, r1, 1] * Q[p, r2, 0]
+                        Q[p, r1, c1] * Q[q, r2, c2]
+                        + Q[q, r1, c1] * Q[p, r2, c2]
+                        - Q[p, r1, c2] * Q[q, r2, c1]
+                        - Q[q, r1, c2] * Q[p, r2, c1]
                     )
         return out
 
@@ -609,12 +648,14 @@ def pointwise_eigenvalues(Q: np.ndarray, n_square: int = 2) -> np.ndarray:
     switch) gives its real part.
 
     Args:
-        Q: Pencil matrices, shape ``(2, R, 2, n)`` (one unknown).
+        Q: Pencil matrices, shape ``(2, R, J, n)`` (one unknown); columns 0 and 1 form
+            the pencil.
         n_square: Rows of the square pencil.
 
     Returns:
         The eigenvalue at each sample, shape ``(n,)`` (NaN where undefined).
     """
+    Q = Q[:, :, :2]
     A, B = Q[0, :n_square], Q[1, :n_square]
     c2 = B[0, 0] * B[1, 1] - B[0, 1] * B[1, 0]
     c0 = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
@@ -769,11 +810,13 @@ class AnnihilationEstimator:
         else:
             f, normal = math.nan, math.nan
         # gamma and zeta of P(theta, t) = Q_0 + theta Q_1 at this sample
-        n_rows = len(self.core.rows)
+        n_rows = self.core.n_square
         a0 = a if math.isfinite(a) else 0.0
-        p0 = [Q[(0 * n_rows + r) * 2 + 0] + a0 * Q[(1 * n_rows + r) * 2 + 0] for r in range(n_rows)]
-        p1 = [Q[(0 * n_rows + r) * 2 + 1] + a0 * Q[(1 * n_rows + r) * 2 + 1] for r in range(n_rows)]
-        gamma = math.sqrt(sum(x * x for x in p0) + sum(x * x for x in p1))
+        n_cols = self.core.n_cols
+        half = n_rows * n_cols
+        P = [Q[i] + a0 * Q[half + i] for i in range(half)]  # index r J + j
+        p0, p1 = P[0::n_cols], P[1::n_cols]
+        gamma = math.sqrt(sum(x * x for x in P))
         den = sum(x * x for x in p1)
         cross = sum(x * z for x, z in zip(p0, p1, strict=True))
         zeta = cross / den if gamma > 0 and den else math.nan
@@ -803,8 +846,8 @@ class AnnihilationEstimator:
             self.core.n_missing,
         )
 
-    @staticmethod
-    def _gamma_zeta(Q: np.ndarray, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _gamma_zeta(self, Q: np.ndarray, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        Q = Q[:, : self.core.n_square]
         P = Q[0] + np.einsum("pn,prjn->rjn", theta.T, Q[1:])
         gamma = np.sqrt(np.sum(P * P, axis=(0, 1)))
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -828,8 +871,8 @@ class AnnihilationEstimator:
             Q, G = self.core.step(expected, float(y), 0.0 if u is None else float(u))
             return self._estimate_scalar(G, Q)
         tt, yy, uu = self._check(np.array([t]), np.array([y]), None if u is None else np.array([u]))
-        Q, G = self.core.process(tt, yy, uu)
-        return self._estimate(G[-1], Q)
+        Q, _ = self.core.process(tt, yy, uu, all_rows=False)
+        return self._estimate(self.core.G, Q)
 
     def run(
         self,
@@ -868,11 +911,12 @@ class AnnihilationEstimator:
         start0 = self.core.n
         for lo in range(0, n, CHUNK):
             hi = min(lo + CHUNK, n)
-            Q, G = self.core.process(t[lo:hi], y[lo:hi], u[lo:hi])
+            Q, Gu = self.core.process(t[lo:hi], y[lo:hi], u[lo:hi], all_rows=diagnostics)
             gidx = start0 + lo + np.arange(hi - lo)
             pick = np.flatnonzero(gidx % every == 0)
             if len(pick):
-                theta, _, _ = solve_accumulator(G[pick], self.core.monomials, n_p)
+                G = self.core.expand(Gu[pick])
+                theta, _, _ = solve_accumulator(G, self.core.monomials, n_p)
                 theta_all[lo + pick] = theta
             if point is not None and diagnostics:
                 point[lo:hi] = pointwise_eigenvalues(Q)

@@ -148,9 +148,17 @@ class DelayLine:
         length = self.buf.shape[1]
         if length == 0:
             return x
-        full = np.concatenate([self.buf, x], axis=1)
-        self.buf = full[:, -length:].copy()
-        return full[:, : x.shape[1]]
+        n = x.shape[1]
+        out = np.empty_like(x)
+        if n >= length:
+            out[:, :length] = self.buf
+            out[:, length:] = x[:, : n - length]
+            self.buf = x[:, n - length :].copy()
+        else:
+            full = np.concatenate([self.buf, x], axis=1)
+            out[:] = full[:, :n]
+            self.buf = full[:, n:].copy()
+        return out
 
 
 class BSplineBank:
@@ -199,14 +207,15 @@ class BSplineBank:
 
     def _box(self, j: int, x: np.ndarray) -> np.ndarray:
         inc = np.empty_like(x)
-        inc[:, 1:] = (x[:, 1:] + x[:, :-1]) * (0.5 * self.dt)
+        np.add(x[:, 1:], x[:, :-1], out=inc[:, 1:])
+        inc[:, 1:] *= 0.5 * self.dt
         inc[:, 0] = (x[:, 0] + self.prev[j]) * (0.5 * self.dt) if self.started else 0.0
         self.prev[j] = x[:, -1].copy()
         diff = inc - self.inc_lines[j].delayed(inc)
         diff[:, 0] += self.acc[j]
-        out = np.cumsum(diff, axis=1)
-        self.acc[j] = out[:, -1].copy()
-        return out
+        np.cumsum(diff, axis=1, out=diff)
+        self.acc[j] = diff[:, -1].copy()
+        return diff
 
     def process(self, x: np.ndarray) -> dict[int, np.ndarray]:
         """Filter one chunk ``(n_channels, n)``; return ``{k: (s^k h) * x}`` on it."""

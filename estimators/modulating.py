@@ -111,23 +111,34 @@ class ModulatingFunction:
                 out = out + sin_c * np.sin(phase)
         return out
 
-    def evaluate(self, t: np.ndarray, orders: range | list[int]) -> dict[int, np.ndarray]:
-        """``{m: alpha^{(m)}(t)}`` for several orders, sharing the sines and cosines."""
+    def evaluate(
+        self, t: np.ndarray, orders: range | list[int], trig: dict | None = None
+    ) -> dict[int, np.ndarray]:
+        """``{m: alpha^{(m)}(t)}`` for several orders, sharing the sines and cosines.
+
+        Args:
+            t: Times [s].
+            orders: Derivative orders.
+            trig: A cache ``{angular frequency: (cos, sin)}`` shared by several functions
+                evaluated on the same ``t`` (filled here).
+        """
         t = np.asarray(t, dtype=np.float64)
-        trig = {
-            j: (np.cos(j * self.omega * t), np.sin(j * self.omega * t))
-            for j in range(1, self.degree + 1)
-        }
+        trig = {} if trig is None else trig
+        for j in range(1, self.degree + 1):
+            w = j * self.omega
+            if w not in trig:
+                trig[w] = (np.cos(w * t), np.sin(w * t))
         out = {}
         for m in orders:
             self(t[:0], m)  # fills the coefficient cache
             const, harmonics = self._cache[m]
             val = np.full(t.shape, const)
             for j, cos_c, sin_c in harmonics:
+                cos_t, sin_t = trig[j * self.omega]
                 if cos_c:
-                    val = val + cos_c * trig[j][0]
+                    val = val + cos_c * cos_t
                 if sin_c:
-                    val = val + sin_c * trig[j][1]
+                    val = val + sin_c * sin_t
             out[m] = val
         return out
 
@@ -221,8 +232,13 @@ class SmoothStep:
             out = out + math.comb(m, i) * self._step(t, i) * self.times(t, m - i)
         return out
 
-    def evaluate(self, t: np.ndarray, orders: range | list[int]) -> dict[int, np.ndarray]:
-        """``{m: alpha^{(m)}(t)}`` for several orders (Leibniz rule with ``times``)."""
+    def evaluate(
+        self, t: np.ndarray, orders: range | list[int], trig: dict | None = None
+    ) -> dict[int, np.ndarray]:
+        """``{m: alpha^{(m)}(t)}`` for several orders (Leibniz rule with ``times``).
+
+        ``trig`` is passed to the factor's :meth:`ModulatingFunction.evaluate`.
+        """
         t = np.asarray(t, dtype=np.float64)
         orders = list(orders)
         top = max(orders)
@@ -232,7 +248,7 @@ class SmoothStep:
             steps = {i: self._step(t, i) for i in range(top + 1)}
         if self.times is None:
             return {m: steps[m] if steps[m] is not None else np.zeros(t.shape) for m in orders}
-        factors = self.times.evaluate(t, range(top + 1))
+        factors = self.times.evaluate(t, range(top + 1), trig)
         out = {}
         for m in orders:
             val = np.zeros(t.shape)

@@ -30,7 +30,9 @@ delayed by a fraction (:data:`DESIGN`) of the support ``S`` (just under the dwel
 knots filling the rest, rounded down to whole samples; ``alpha_1`` a ``C^n`` smooth step
 rising over one support (it annihilates the initial conditions, eq. 6, and is 1
 afterwards, so no switch falls on a zero of it) and
-``alpha_2`` the same step times ``sin(omega t)`` with a period of 3 supports. These were
+``alpha_2``, ``alpha_3`` the same step times ``sin(omega t)`` and ``cos(omega t)`` with
+a period of 3 supports (the third column adds the minors of every column pair and fills
+the zeros of the sine: measured, 1.3-1.7x lower errors than two columns). These were
 chosen by measurement at the seed's noise levels (``scripts/bench_estimators.py``): the
 seed's ``sin^p`` pairs and longer delays gave 2-5x larger errors.
 """
@@ -170,6 +172,7 @@ def design(
     alphas = (
         SmoothStep(s, order),
         SmoothStep(s, order, ModulatingFunction.sin_power(omega, 1)),
+        SmoothStep(s, order, ModulatingFunction.sin_power(omega, 0, cos_power=1)),
     )
     return EstimatorConfig(filt, (0.0, lag * dt), (0, 1), alphas)
 

@@ -178,7 +178,7 @@ def test_gamma_flags_windows_with_a_switch_and_zeta_gives_its_alpha_ratio():
     late = t > support
     g = result.gamma
     assert np.max(g[late & ~near]) < 1e-3 * np.max(g[near])
-    a1, a2 = est.config.alphas
+    a1, a2 = est.config.alphas[:2]
     for ts in switches[(switches > support) & (switches < t[-1] - support)]:
         i = np.searchsorted(t, ts + 0.5 * support)
         assert result.zeta[i] == pytest.approx(float(a1(ts) / a2(ts)), rel=1e-3)
