@@ -1,28 +1,30 @@
 r"""The switch-agnostic annihilation estimator (seed Sec. 2-4), online and batch.
 
-Notation (seed eq. 8, 13, 14, 22-27). For a model with terms ``c_l g_l^{(n_l)}``, two
-modulating functions ``alpha_j`` (``j = 1, 2``) whose derivatives of order ``< n`` vanish
-at 0 and ``R`` filter rows ``h_r = s^{e_r} e^{-s tau_r} ((1 - e^{-sT})/s)^N`` whose support
-is shorter than the smallest dwell time, the reversed Leibniz rule (eq. 4, 22-23)
+Notation (seed eq. 8, 13, 14, 22-27). For a model with terms ``c_l g_l^{(n_l)}``,
+``J >= 2`` modulating functions ``alpha_j`` (the seed uses two) whose derivatives of
+order ``< n`` vanish at 0 and ``R`` filter rows
+``h_r = s^{e_r} e^{-s tau_r} ((1 - e^{-sT})/s)^N`` whose support is shorter than the
+smallest dwell time, the reversed Leibniz rule (eq. 4, 22-23)
 
 .. math::
 
     h_r * (\alpha_j g^{(n_l)}) = \sum_{m=0}^{n_l} (-1)^m \binom{n_l}{m}
         h_r^{(n_l - m)} * (\alpha_j^{(m)} g)
 
-builds, from the data alone and without differentiating it, the ``R x 2`` matrices
+builds, from the data alone and without differentiating it, the ``R x J`` matrices
 ``E_l(t)``; grouping the terms by coefficient gives ``Q_0`` (the known terms) and ``Q_p``
 (the terms of unknown ``theta_p``). By eq. (14) the pencil
 
 .. math::
 
     P(\theta, t) = Q_0(t) + \sum_p \theta_p Q_p(t)
-        = \sum_k b_k h_r(t - t_k) \, [\alpha_1(t_k), \alpha_2(t_k)]
+        = \sum_k b_k h_r(t - t_k) \, [\alpha_1(t_k), \dots, \alpha_J(t_k)]
 
 vanishes when no impulse lies in the window and has rank one when one does (eq. 26-27;
 ``xi = (alpha_2(t_k), -alpha_1(t_k))`` spans its kernel, ``zeta = alpha_1(t_k) /
-alpha_2(t_k)`` of eq. 15 is the ratio of its columns). Hence every ``2 x 2`` minor of
-``P`` vanishes at the true ``theta`` *whether or not* a switch is in the window (eq. 28):
+alpha_2(t_k)`` of eq. 15 is the ratio of its first two columns). Hence every ``2 x 2``
+minor of ``P`` (a pair of the square pencil's rows times a pair of columns) vanishes at
+the true ``theta`` *whether or not* a switch is in the window (eq. 28):
 
 .. math::
 
@@ -38,9 +40,7 @@ generalized eigenvalues of the square pencil (eq. 26; rows ``e = 0``), chosen by
 smallest singular value of the rectangular one (rows ``e = 0, 1``; end of Sec. 4.4),
 and ``zeta``, ``gamma`` are kept as diagnostics.
 
-Shapes: a chunk of ``n`` samples gives ``Q`` of shape ``(P + 1, R, J, n)`` (``J >= 2``
-modulating functions: with more than two the rank-one condition gives a minor for every
-pair of columns too) and ``G`` of
+Shapes: a chunk of ``n`` samples gives ``Q`` of shape ``(P + 1, R, J, n)`` and ``G`` of
 shape ``(M, M)`` with ``M = (P + 1)(P + 2) / 2`` monomials. Times are ``t_n = t_0 + n dt``
 with ``t_0 = 0`` (the origin the modulating functions refer to).
 """
