@@ -145,6 +145,114 @@ class RunResult:
 # ----------------------------------------------------------------------- the core
 
 
+class _FilteredChannels:
+    """Signals through the B-spline bank and the row delays, in blocks or one sample at once.
+
+    The state lives in the arrays of :class:`BSplineBank` and :class:`DelayLine` for
+    :meth:`process`, and in plain lists for :meth:`step` (a delay line becomes a ring of
+    slots, each the list of all channels' values at one sample, so a push moves one
+    object); it moves between the two when the caller alternates.
+    """
+
+    def __init__(
+        self, n_channels: int, dt: float, filt: BSplineFilter, kmax: int, lags: list[int]
+    ) -> None:
+        self.n_channels = n_channels
+        self.dt = dt
+        self.bank = BSplineBank(n_channels, dt, filt, tuple(range(kmax + 1)))
+        self.lag_lines = {
+            (k, i): DelayLine(n_channels, lag)
+            for k in range(kmax + 1)
+            for i, lag in enumerate(lags)
+        }
+        self.ls: dict | None = None
+
+    def process(self, x: np.ndarray) -> dict[tuple[int, int], np.ndarray]:
+        """Filter a block ``(channels, n)``; return ``{(k, row delay): (channels, n)}``."""
+        self._to_arrays()
+        filtered = self.bank.process(x)
+        return {key: line.delayed(filtered[key[0]]) for key, line in self.lag_lines.items()}
+
+    def _to_lists(self) -> None:
+        b = self.bank
+
+        def ring(line: DelayLine) -> list:
+            return [line.buf.T.tolist(), 0]
+
+        self.ls = {
+            "prev": [p.tolist() for p in b.prev],
+            "acc": [a.tolist() for a in b.acc],
+            "inc": [ring(line) for line in b.inc_lines],
+            "comb": {k: [ring(line) for line in lines] for k, lines in b.comb_lines.items()},
+            "blag": {k: ring(line) for k, line in b.lag_lines.items()},
+            "rlag": {key: ring(line) for key, line in self.lag_lines.items()},
+        }
+
+    def _to_arrays(self) -> None:
+        ls, self.ls = self.ls, None
+        if ls is None:
+            return
+        n_ch = self.n_channels
+
+        def buf(ring: list) -> np.ndarray:
+            slots, i = ring
+            if not slots:
+                return np.zeros((n_ch, 0))
+            return np.array(slots[i:] + slots[:i]).reshape(len(slots), n_ch).T.copy()
+
+        b = self.bank
+        b.prev = [np.array(p) for p in ls["prev"]]
+        b.acc = [np.array(a) for a in ls["acc"]]
+        for line, r in zip(b.inc_lines, ls["inc"], strict=True):
+            line.buf = buf(r)
+        for k, lines in b.comb_lines.items():
+            for line, r in zip(lines, ls["comb"][k], strict=True):
+                line.buf = buf(r)
+        for k, line in b.lag_lines.items():
+            line.buf = buf(ls["blag"][k])
+        for key, line in self.lag_lines.items():
+            line.buf = buf(ls["rlag"][key])
+
+    @staticmethod
+    def _push(ring: list, values: list[float]) -> list[float]:
+        """Push one sample (all channels) into a ring; return the one it held (delayed)."""
+        slots, i = ring
+        if not slots:
+            return values
+        old = slots[i]
+        slots[i] = values
+        ring[1] = i + 1 if i + 1 < len(slots) else 0
+        return old
+
+    def step(self, z: list[float]) -> dict[tuple[int, int], list[float]]:
+        """:meth:`process` for one sample of every channel, in plain floats."""
+        if self.ls is None:
+            self._to_lists()
+        ls, bank, push = self.ls, self.bank, self._push
+        half_dt = 0.5 * self.dt
+        stages = [z]
+        for j in range(bank.n_box):
+            x = stages[-1]
+            prev, acc = ls["prev"][j], ls["acc"][j]
+            if bank.started:
+                inc = [(xc + pc) * half_dt for xc, pc in zip(x, prev, strict=True)]
+            else:
+                inc = [0.0] * len(x)
+            ls["prev"][j] = list(x)
+            old = push(ls["inc"][j], inc)
+            out = [a + (i - o) for a, i, o in zip(acc, inc, old, strict=True)]
+            ls["acc"][j] = out
+            stages.append(out)
+        bank.started = True
+        outputs = {}
+        for k in bank.derivatives:
+            v = stages[bank.order - k]
+            for r in ls["comb"][k]:
+                v = [a - b for a, b in zip(v, push(r, v), strict=True)]
+            outputs[k] = push(ls["blag"][k], v)
+        return {key: push(r, outputs[key[0]]) for key, r in ls["rlag"].items()}
+
+
 class AnnihilationCore:
     """Chunked evaluation of the pencil and of the least-squares accumulator.
 
@@ -254,35 +362,116 @@ class AnnihilationCore:
         self._g_fns = [(label, model.g_of(label)) for label in model.labels]
         self._top = max(m for _, _, m in self.signals)
         self._triu = np.triu_indices(len(self.monomials))
+        self._post_rise_basis()
         self.reset()
+
+    def _post_rise_basis(self) -> None:
+        """Once every modulating step has risen, filter a smaller basis of signals.
+
+        After its rise a :class:`SmoothStep` is 1, so ``alpha_j^{(m)}`` is a fixed
+        combination of ``1, cos(w t), sin(w t)`` over the frequencies of its factor; every
+        signal ``alpha_j^{(m)} g`` is then the same combination of the basis signals
+        ``g, g cos(w t), g sin(w t)``, and so is its filtered value (the filters are linear
+        and their support has left the rise). From sample ``n_switch`` on only the basis
+        is filtered (it is filtered from the start, so its state is ready): 3 channels per
+        ``g`` instead of ``J (n + 1)``.
+        """
+        self.basis_signals: list[tuple[str, tuple]] = []
+        self.n_switch: int | None = None
+        rise = 0.0
+        coeffs: dict[tuple[int, int], dict[tuple, float]] = {}
+        for j, alpha in enumerate(self.config.alphas):
+            times = alpha
+            if isinstance(alpha, SmoothStep):
+                rise = max(rise, alpha.rise)
+                times = alpha.times
+            for m in range(self._top + 1):
+                c: dict[tuple, float] = {}
+                if times is None:
+                    if m == 0:
+                        c[("1",)] = 1.0
+                elif isinstance(times, ModulatingFunction):
+                    times(np.empty(0), m)  # fills the coefficient cache
+                    const, harmonics = times._cache[m]
+                    if const:
+                        c[("1",)] = const
+                    for h, cos_c, sin_c in harmonics:
+                        if cos_c:
+                            c[("cos", h * times.omega)] = cos_c
+                        if sin_c:
+                            c[("sin", h * times.omega)] = sin_c
+                else:  # pragma: no cover - no other kind of factor exists
+                    return
+                coeffs[(j, m)] = c
+        funcs = sorted({b for c in coeffs.values() for b in c}, key=repr)
+        self.basis_signals = [(label, b) for label in self.model.labels for b in funcs]
+        index = {sb: i for i, sb in enumerate(self.basis_signals)}
+        merged: dict[tuple, float] = {}
+        for p, r, j, k, lag_i, s, w in self.combos:
+            label, jj, m = self.signals[s]
+            for b, c in coeffs[(jj, m)].items():
+                key = (p, r, j, k, lag_i, index[(label, b)])
+                merged[key] = merged.get(key, 0.0) + w * c
+        self.basis_combos = [(*key, w) for key, w in merged.items() if w != 0.0]
+        self.basis_square_combos = [c for c in self.basis_combos if c[1] < self.n_square]
+        self._flat_basis_combos = [
+            ((p * self.n_square + r) * self.n_cols + j, (k, lag_i), s, w)
+            for p, r, j, k, lag_i, s, w in self.basis_square_combos
+        ]
+        d, own_lag = self.config.filt.samples(self.dt)
+        window = self.config.filt.order * d + own_lag + max(self.lags)
+        self.n_switch = math.ceil(rise / self.dt) + window + 2
 
     def reset(self) -> None:
         """Back to ``t = 0``, no samples."""
-        n_sig = len(self.signals)
         self.n = 0
-        self.bank = BSplineBank(n_sig, self.dt, self.config.filt, tuple(range(self.kmax + 1)))
-        self.lag_lines = {
-            (k, i): DelayLine(n_sig, lag)
-            for k in range(self.kmax + 1)
-            for i, lag in enumerate(self.lags)
-        }
+        self.full = _FilteredChannels(
+            len(self.signals), self.dt, self.config.filt, self.kmax, self.lags
+        )
+        self.basis = _FilteredChannels(
+            len(self.basis_signals), self.dt, self.config.filt, self.kmax, self.lags
+        )
         m = len(self.monomials)
         self.G = np.zeros((m, m))
-        self._ls: dict | None = None  # the state as plain lists while step() owns it
+        self._G_list: list[list[float]] | None = None  # G while step() owns the state
         self.last_y = math.nan
         self.last_u = 0.0
         self.n_missing = 0
 
     # ------------------------------------------------------------------ pieces
 
-    def _signals(self, t: np.ndarray, u: np.ndarray, y: np.ndarray) -> np.ndarray:
+    def _signals(self, t: np.ndarray, u: np.ndarray, y: np.ndarray, basis: bool) -> np.ndarray:
         g = {label: np.asarray(fn(u, y), dtype=np.float64) for label, fn in self._g_fns}
+        if basis:
+            out = np.empty((len(self.basis_signals), len(t)))
+            for i, (label, b) in enumerate(self.basis_signals):
+                if b[0] == "1":
+                    out[i] = g[label]
+                else:
+                    trig = np.cos(b[1] * t) if b[0] == "cos" else np.sin(b[1] * t)
+                    np.multiply(trig, g[label], out=out[i])
+            return out
         trig: dict = {}  # the sines and cosines, shared by the modulating functions
         alpha = [a.evaluate(t, range(self._top + 1), trig) for a in self.config.alphas]
         out = np.empty((len(self.signals), len(t)))
         for i, (label, j, m) in enumerate(self.signals):
             np.multiply(alpha[j][m], g[label], out=out[i])
         return out
+
+    def _hold(self, y: np.ndarray, u: np.ndarray) -> None:
+        """Replace NaN samples by the previous good one (0 before the first); count ``y``'s."""
+        for arr, last, name in ((y, "last_y", "y"), (u, "last_u", "u")):
+            bad = ~np.isfinite(arr)
+            if bad.any():
+                if name == "y":
+                    self.n_missing += int(bad.sum())
+                idx = np.where(~bad, np.arange(len(arr)), -1)
+                np.maximum.accumulate(idx, out=idx)
+                prev = getattr(self, last)
+                arr[:] = np.where(
+                    idx >= 0, arr[np.maximum(idx, 0)], 0.0 if math.isnan(prev) else prev
+                )
+            setattr(self, last, float(arr[-1]))
 
     def process(
         self, t: np.ndarray, y: np.ndarray, u: np.ndarray, all_rows: bool = True
@@ -300,33 +489,25 @@ class AnnihilationCore:
             ``Q`` of shape ``(P + 1, R, J, n)`` and the running upper triangle of ``G``,
             shape ``(n, M (M + 1) / 2)`` (:meth:`expand` makes it whole).
         """
-        self._to_arrays()
+        if self._G_list is not None:
+            self.G = np.array(self._G_list)
+            self._G_list = None
         y = np.array(y, dtype=np.float64)
         u = np.array(u, dtype=np.float64)
-        for arr, last, name in ((y, "last_y", "y"), (u, "last_u", "u")):
-            bad = ~np.isfinite(arr)
-            if bad.any():
-                if name == "y":
-                    self.n_missing += int(bad.sum())
-                # zero-order hold of the last good sample (0 before the first one)
-                idx = np.where(~bad, np.arange(len(arr)), -1)
-                np.maximum.accumulate(idx, out=idx)
-                prev = getattr(self, last)
-                arr[:] = np.where(
-                    idx >= 0, arr[np.maximum(idx, 0)], 0.0 if math.isnan(prev) else prev
-                )
-            setattr(self, last, float(arr[-1]))
-        filtered = self.bank.process(self._signals(t, u, y))
-        bank = {
-            (k, i): self.lag_lines[(k, i)].delayed(z)
-            for k, z in filtered.items()
-            for i in range(len(self.lags))
-        }
+        self._hold(y, u)
         n = len(t)
         n_rows = len(self.rows) if all_rows else self.n_square
         Q = np.zeros((self.n_groups, n_rows, self.n_cols, n))
-        for p, r, j, k, lag_i, s, w in self.combos if all_rows else self.square_combos:
-            Q[p, r, j] += w * bank[(k, lag_i)][s]
+        cut = min(max(self.n_switch - self.n, 0), n)  # samples before the switch
+        basis = self.basis.process(self._signals(t, u, y, basis=True))
+        if cut:
+            full = self.full.process(self._signals(t[:cut], u[:cut], y[:cut], basis=False))
+            for p, r, j, k, lag_i, s, w in self.combos if all_rows else self.square_combos:
+                Q[p, r, j, :cut] += w * full[(k, lag_i)][s]
+        if cut < n:
+            combos = self.basis_combos if all_rows else self.basis_square_combos
+            for p, r, j, k, lag_i, s, w in combos:
+                Q[p, r, j, cut:] += w * basis[(k, lag_i)][s, cut:]
         V = self._minor_coeffs(Q)  # (n_minors, M, n)
         # G is symmetric: accumulate its upper triangle only, expand where it is read.
         iu, ju = self._triu
@@ -348,76 +529,15 @@ class AnnihilationCore:
 
     # ------------------------------------------------------------------ per sample
 
-    def _to_lists(self) -> None:
-        """Move the state into plain lists for :meth:`step`.
-
-        A delay line becomes a ring of ``length`` slots, each slot the list of all
-        channels' values at one sample (oldest at the ring index), so a push moves one
-        object whatever the number of channels.
-        """
-        b = self.bank
-
-        def ring(line: DelayLine) -> list:
-            return [line.buf.T.tolist(), 0]
-
-        self._ls = {
-            "prev": [p.tolist() for p in b.prev],
-            "acc": [a.tolist() for a in b.acc],
-            "inc": [ring(line) for line in b.inc_lines],
-            "comb": {k: [ring(line) for line in lines] for k, lines in b.comb_lines.items()},
-            "blag": {k: ring(line) for k, line in b.lag_lines.items()},
-            "rlag": {key: ring(line) for key, line in self.lag_lines.items()},
-            "G": self.G.tolist(),
-        }
-
-    def _to_arrays(self) -> None:
-        """Move the state back from lists into the arrays of :meth:`process`."""
-        ls, self._ls = self._ls, None
-        if ls is None:
-            return
-        n_sig = len(self.signals)
-
-        def buf(ring: list) -> np.ndarray:
-            slots, i = ring
-            if not slots:
-                return np.zeros((n_sig, 0))
-            return np.array(slots[i:] + slots[:i]).T.copy()
-
-        b = self.bank
-        b.prev = [np.array(p) for p in ls["prev"]]
-        b.acc = [np.array(a) for a in ls["acc"]]
-        for line, ring in zip(b.inc_lines, ls["inc"], strict=True):
-            line.buf = buf(ring)
-        for k, lines in b.comb_lines.items():
-            for line, ring in zip(lines, ls["comb"][k], strict=True):
-                line.buf = buf(ring)
-        for k, line in b.lag_lines.items():
-            line.buf = buf(ls["blag"][k])
-        for key, line in self.lag_lines.items():
-            line.buf = buf(ls["rlag"][key])
-        self.G = np.array(ls["G"])
-
-    @staticmethod
-    def _push(ring: list, values: list[float]) -> list[float]:
-        """Push one sample (all channels) into a ring; return the one it held (delayed)."""
-        slots, i = ring
-        if not slots:
-            return values
-        old = slots[i]
-        slots[i] = values
-        ring[1] = i + 1 if i + 1 < len(slots) else 0
-        return old
-
     def step(self, t: float, y: float, u: float) -> tuple[list[float], list[list[float]]]:
         """:meth:`process` for one sample, in plain floats (same arithmetic, no numpy calls).
 
         Returns:
-            The pencil ``Q`` at this sample as a flat list (index ``(p R + r) J + j``) and
-            the accumulator ``G`` as nested lists.
+            The pencil ``Q`` of the square rows at this sample as a flat list (index
+            ``(p R + r) J + j``) and the accumulator ``G`` as nested lists.
         """
-        if self._ls is None:
-            self._to_lists()
-        ls = self._ls
+        if self._G_list is None:
+            self._G_list = self.G.tolist()
         if not math.isfinite(y):
             self.n_missing += 1
             y = 0.0 if math.isnan(self.last_y) else self.last_y
@@ -425,36 +545,23 @@ class AnnihilationCore:
             u = self.last_u
         self.last_y, self.last_u = y, u
         g = {label: float(fn(np.float64(u), np.float64(y))) for label, fn in self._g_fns}
-        alpha = [scalar_derivatives(a, t, self._top) for a in self.config.alphas]
-        z = [alpha[j][m] * g[label] for label, j, m in self.signals]
-        bank = self.bank
-        half_dt = 0.5 * self.dt
-        stages = [z]
-        for j in range(bank.n_box):
-            x = stages[-1]
-            prev, acc = ls["prev"][j], ls["acc"][j]
-            if bank.started:
-                inc = [(xc + pc) * half_dt for xc, pc in zip(x, prev, strict=True)]
+        zb = []
+        for label, b in self.basis_signals:
+            if b[0] == "1":
+                zb.append(g[label])
             else:
-                inc = [0.0] * len(x)
-            ls["prev"][j] = list(x)
-            old = self._push(ls["inc"][j], inc)
-            out = [a + (i - o) for a, i, o in zip(acc, inc, old, strict=True)]
-            ls["acc"][j] = out
-            stages.append(out)
-        bank.started = True
-        outputs = {}
-        for k in bank.derivatives:
-            v = stages[bank.order - k]
-            for ring in ls["comb"][k]:
-                v = [a - b for a, b in zip(v, self._push(ring, v), strict=True)]
-            outputs[k] = self._push(ls["blag"][k], v)
-        push = self._push
-        lagged = {key: push(ring, outputs[key[0]]) for key, ring in ls["rlag"].items()}
-        n_rows = self.n_square
-        n_cols = self.n_cols
+                trig = math.cos(b[1] * t) if b[0] == "cos" else math.sin(b[1] * t)
+                zb.append(trig * g[label])
+        basis = self.basis.step(zb)
+        n_rows, n_cols = self.n_square, self.n_cols
         Q = [0.0] * (self.n_groups * n_rows * n_cols)
-        for idx, key, s, w in self._flat_combos:
+        if self.n < self.n_switch:
+            alpha = [scalar_derivatives(a, t, self._top) for a in self.config.alphas]
+            lagged = self.full.step([alpha[j][m] * g[label] for label, j, m in self.signals])
+            combos = self._flat_combos
+        else:
+            lagged, combos = basis, self._flat_basis_combos
+        for idx, key, s, w in combos:
             Q[idx] = Q[idx] + w * lagged[key][s]
 
         def q(p: int, r: int, j: int) -> float:
@@ -474,7 +581,7 @@ class AnnihilationCore:
                         - q(qq, r1, c2) * q(p, r2, c1)
                     )
             V.append(row)
-        G = ls["G"]
+        G = self._G_list
         m = len(self.monomials)
         for a in range(m):
             for b in range(m):
