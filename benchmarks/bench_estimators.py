@@ -150,9 +150,10 @@ def main() -> None:
         online_us = {}
         for mult in (1, 10):
             est = make_estimator(model, dt, dwell=dwell * mult)
-            # Steady state: time 400 samples after the modulating step has risen (one
-            # support); the cost per sample does not depend on the values.
-            warm = est.min_samples
+            # Steady state: time 400 samples after the modulating steps have risen and the
+            # filters have left the rise (the estimator then filters its smaller basis);
+            # the cost per sample does not depend on the values.
+            warm = est.core.n_switch
             n_on = warm + 400
             y_on, u_on = np.resize(y, n_on), np.resize(u, n_on)
             for k in range(n_on):
