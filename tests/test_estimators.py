@@ -242,3 +242,16 @@ def test_bad_data_is_rejected_and_loses_nothing():
     assert est.n_samples == 100
     with pytest.raises(EstimatorInputError, match="needs the input"):
         make_estimator("friction-pendulum", 0.02).run(t, np.zeros(100))
+
+
+def test_pointwise_eigenvalues_are_exact_on_noise_free_data():
+    t, y, _, _ = thermostat_1khz()
+    est = make_estimator("thermostat", 0.001)
+    result = est.run(t, y, every=1000)
+    late = t > est.config.support
+    point = result.pointwise[late]
+    assert np.isfinite(point).mean() > 0.99
+    assert np.nanmedian(point) == pytest.approx(1.3, rel=1e-4)
+    # 90 % of the samples give the parameter pointwise to 1e-3 (the rest sit where the
+    # pencil degenerates, e.g. at the zeros of alpha_2)
+    assert np.nanquantile(np.abs(point / 1.3 - 1), 0.9) < 1e-3
