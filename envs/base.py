@@ -49,6 +49,37 @@ class Event(NamedTuple):
     impulsive: bool = True
 
 
+# --------------------------------------------------------------------------- checks
+
+
+def real_value(
+    label: str, value: Any, *, low: float | None = None, low_open: bool = False, unit: str = ""
+) -> float:
+    """``value`` as a float if it is a finite real number (above ``low``), else ``ValueError``.
+
+    Args:
+        label: How the error names the value, e.g. ``"dt"`` or ``"options['y0']"``.
+        value: The value to check (``bool`` is refused although it is an ``int``).
+        low: Optional lower bound.
+        low_open: Whether the bound itself is excluded.
+        unit: Unit for the message, e.g. ``"s"``.
+    """
+    ok = (
+        not isinstance(value, bool)
+        and isinstance(value, int | float | np.integer | np.floating)
+        and math.isfinite(value)
+    )
+    if ok and low is not None:
+        ok = value > low if low_open else value >= low
+    if not ok:
+        bound = "" if low is None else f" {'>' if low_open else '>='} {low:g}"
+        unit_text = f" [{unit}]" if unit else ""
+        raise ValueError(
+            f"{label} must be a finite number{bound}{unit_text}, actual value: {value!r}"
+        )
+    return float(value)
+
+
 # --------------------------------------------------------------------------- parameters
 
 
@@ -209,20 +240,13 @@ class ImpulsiveEnv(gym.Env[np.ndarray, Any]):
                 f"actual value: {backend!r}"
             )
         self.backend = backend
-        dt = self.default_dt if dt is None else dt
-        if isinstance(dt, bool) or not isinstance(dt, int | float) or not (0 < dt < math.inf):
-            raise ValueError(f"dt must be a finite number > 0 [s], actual value: {dt!r}")
-        self.dt = float(dt)
+        self.dt = real_value(
+            "dt", self.default_dt if dt is None else dt, low=0.0, low_open=True, unit="s"
+        )
         if noise not in NOISE_KINDS:
             raise ValueError(f"noise must be one of {NOISE_KINDS}, actual value: {noise!r}")
         self.noise = noise
-        if (
-            isinstance(noise_std, bool)
-            or not isinstance(noise_std, int | float)
-            or not (0 <= noise_std < math.inf)
-        ):
-            raise ValueError(f"noise_std must be finite and >= 0, actual value: {noise_std!r}")
-        self.noise_std = float(noise_std)
+        self.noise_std = real_value("noise_std", noise_std, low=0.0)
         unknown = set(params) - set(self.params_class.field_names())
         if unknown:
             raise TypeError(
@@ -485,14 +509,9 @@ class ForcedPlantEnv(ImpulsiveEnv):
 
     def __init__(self, *, u_max: float | None = None, **kwargs: Any) -> None:
         super().__init__(**kwargs)
-        u_max = self.default_u_max if u_max is None else u_max
-        if (
-            isinstance(u_max, bool)
-            or not isinstance(u_max, int | float)
-            or not (0 < u_max < math.inf)
-        ):
-            raise ValueError(f"u_max must be finite and > 0, actual value: {u_max!r}")
-        self.u_max = float(u_max)
+        self.u_max = real_value(
+            "u_max", self.default_u_max if u_max is None else u_max, low=0.0, low_open=True
+        )
         self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
         self.observation_space = spaces.Box(
             low=np.array([-np.inf, -self.u_max, 0.0], dtype=np.float32),

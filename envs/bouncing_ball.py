@@ -6,7 +6,7 @@ import dataclasses
 import math
 from typing import Any, ClassVar
 
-from .base import ForcedPlantEnv, PlantParams
+from .base import ForcedPlantEnv, PlantParams, real_value
 
 MAX_IMPACTS_PER_STEP = 1_000_000  # safety net; the rest threshold bounds the count far lower
 
@@ -148,13 +148,7 @@ class BouncingBallEnv(ForcedPlantEnv):
 
     def __init__(self, *, h_target: float = 1.0, **kwargs: Any) -> None:
         super().__init__(**kwargs)
-        if (
-            isinstance(h_target, bool)
-            or not isinstance(h_target, int | float)
-            or not (0 < h_target < math.inf)
-        ):
-            raise ValueError(f"h_target must be finite and > 0 [m], actual value: {h_target!r}")
-        self.h_target = float(h_target)
+        self.h_target = real_value("h_target", h_target, low=0.0, low_open=True, unit="m")
         self.y = 0.0
         self.v = 0.0
         self.resting = False
@@ -168,18 +162,8 @@ class BouncingBallEnv(ForcedPlantEnv):
             raise ValueError(f"unknown reset option(s) {sorted(options)}; known: y0, v0, params")
         if y0 is None:
             y0 = float(self.np_random.uniform(0.5, 1.5))
-        for name, value in (("y0", y0), ("v0", v0)):
-            if (
-                isinstance(value, bool)
-                or not isinstance(value, int | float)
-                or not math.isfinite(value)
-            ):
-                raise ValueError(
-                    f"options[{name!r}] must be a finite number, actual value: {value!r}"
-                )
-        if y0 < 0:
-            raise ValueError(f"options['y0'] must be >= 0 [m], actual value: {y0!r}")
-        self.y, self.v = float(y0), float(v0)
+        self.y = real_value("options['y0']", y0, low=0.0, unit="m")
+        self.v = real_value("options['v0']", v0, unit="m/s")
         self.resting = self.y == 0.0 and self.v == 0.0
 
     def _state_dict(self) -> dict[str, float]:

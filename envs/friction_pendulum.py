@@ -9,7 +9,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from ._ode import integrate_segment
-from .base import ForcedPlantEnv, PlantParams
+from .base import ForcedPlantEnv, PlantParams, real_value
 
 MAX_MODE_CHANGES_PER_STEP = 100_000  # safety net; a sample period holds a handful at most
 
@@ -175,13 +175,7 @@ class FrictionPendulumEnv(ForcedPlantEnv):
 
     def __init__(self, *, y_ref: float = 0.0, **kwargs: Any) -> None:
         super().__init__(**kwargs)
-        if (
-            isinstance(y_ref, bool)
-            or not isinstance(y_ref, int | float)
-            or not math.isfinite(y_ref)
-        ):
-            raise ValueError(f"y_ref must be a finite number [rad], actual value: {y_ref!r}")
-        self.y_ref = float(y_ref)
+        self.y_ref = real_value("y_ref", y_ref, unit="rad")
         self.y = 0.0  # angle [rad]
         self.y_dot = 0.0  # angular velocity [rad/s]
         self.mode = 0  # +1 slip positive, 0 stuck, -1 slip negative
@@ -198,16 +192,8 @@ class FrictionPendulumEnv(ForcedPlantEnv):
             )
         if y0 is None:
             y0 = float(self.np_random.uniform(-1.0, 1.0))
-        for name, value in (("y0", y0), ("y_dot0", y_dot0)):
-            if (
-                isinstance(value, bool)
-                or not isinstance(value, int | float | np.floating)
-                or not math.isfinite(value)
-            ):
-                raise ValueError(
-                    f"options[{name!r}] must be a finite number, actual value: {value!r}"
-                )
-        self.y, self.y_dot = float(y0), float(y_dot0)
+        self.y = real_value("options['y0']", y0, unit="rad")
+        self.y_dot = real_value("options['y_dot0']", y_dot0, unit="rad/s")
         if self.y_dot > 0.0:
             self.mode = 1
         elif self.y_dot < 0.0:

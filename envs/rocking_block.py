@@ -15,7 +15,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from ._ode import Segment, integrate_segment
-from .base import ForcedPlantEnv, PlantParams
+from .base import ForcedPlantEnv, PlantParams, real_value
 
 # Safety net against an event loop that does not advance (it cannot happen with
 # ``rest_speed > 0``; a bug would otherwise hang the caller).
@@ -251,7 +251,7 @@ class RockingBlockEnv(ForcedPlantEnv):
             )
         alpha = self.params.alpha
         if "theta0" in options:
-            theta0 = _finite_option("theta0", options["theta0"])
+            theta0 = real_value("options['theta0']", options["theta0"], unit="rad")
             if not abs(theta0) < alpha:
                 raise ValueError(
                     f"options['theta0'] must satisfy |theta0| < alpha = {alpha!r} [rad], "
@@ -261,7 +261,9 @@ class RockingBlockEnv(ForcedPlantEnv):
             magnitude = self.np_random.uniform(0.3 * alpha, 0.6 * alpha)
             sign = 1.0 if self.np_random.integers(2) else -1.0
             theta0 = float(sign * magnitude)
-        theta_dot0 = _finite_option("theta_dot0", options.get("theta_dot0", 0.0))
+        theta_dot0 = real_value(
+            "options['theta_dot0']", options.get("theta_dot0", 0.0), unit="rad/s"
+        )
         self.theta = theta0
         self.theta_dot = theta_dot0
         self.tipped = False
@@ -422,12 +424,3 @@ class RockingBlockEnv(ForcedPlantEnv):
                 (200, 30, 30),
             )
         gfxdraw.filled_circle(surf, round(cx), y_arrow, 3, (200, 30, 30))
-
-
-def _finite_option(name: str, value: Any) -> float:
-    """A reset option as a finite float, or ``ValueError`` naming it and the value."""
-    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
-        raise ValueError(f"options[{name!r}] must be a real number, actual value: {value!r}")
-    if not math.isfinite(value):
-        raise ValueError(f"options[{name!r}] must be finite, actual value: {value!r}")
-    return float(value)

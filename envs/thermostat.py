@@ -9,7 +9,7 @@ from typing import Any, ClassVar
 import numpy as np
 from gymnasium import spaces
 
-from .base import ImpulsiveEnv, PlantParams
+from .base import ImpulsiveEnv, PlantParams, real_value
 
 NO_REQUEST, REQUEST_ON, REQUEST_OFF = 0, 1, 2
 MAX_SWITCHES_PER_STEP = 10_000  # safety net; each dwell is bounded below by the band gap
@@ -146,17 +146,8 @@ class ThermostatEnv(ImpulsiveEnv):
 
     def __init__(self, *, y_ref: float = 2.5, switch_cost: float = 0.1, **kwargs: Any) -> None:
         super().__init__(**kwargs)
-        for name, value in (("y_ref", y_ref), ("switch_cost", switch_cost)):
-            if (
-                isinstance(value, bool)
-                or not isinstance(value, int | float)
-                or not math.isfinite(value)
-            ):
-                raise ValueError(f"{name} must be a finite number, actual value: {value!r}")
-        if switch_cost < 0:
-            raise ValueError(f"switch_cost must be >= 0, actual value: {switch_cost!r}")
-        self.y_ref = float(y_ref)
-        self.switch_cost = float(switch_cost)
+        self.y_ref = real_value("y_ref", y_ref, unit="K")
+        self.switch_cost = real_value("switch_cost", switch_cost, low=0.0)
         self.action_space = spaces.Discrete(3)
         self.observation_space = spaces.Box(
             low=np.array([-np.inf, 0.0], dtype=np.float32),
@@ -179,8 +170,7 @@ class ThermostatEnv(ImpulsiveEnv):
         p = self.params
         if y0 is None:
             y0 = float(self.np_random.uniform(p.min2, p.max1))
-        if isinstance(y0, bool) or not isinstance(y0, int | float) or not math.isfinite(y0):
-            raise ValueError(f"options['y0'] must be a finite number [K], actual value: {y0!r}")
+        y0 = real_value("options['y0']", y0, unit="K")
         if q0 is None:
             q0 = int(self.np_random.integers(2))
         if q0 not in (0, 1) or isinstance(q0, bool):
