@@ -14,7 +14,7 @@ from .annihilation import (
     EstimatorInputError,
     RunResult,
 )
-from .filters import BSplineFilter, FilterDesignError, OnlineBSplineBank, bspline_bank
+from .filters import BSplineBank, BSplineFilter, FilterDesignError, bspline_bank
 from .model import ModelDescription, Term
 from .modulating import ModulatingFunction
 from .presets import MODELS, make_estimator, model_description
@@ -22,6 +22,7 @@ from .presets import MODELS, make_estimator, model_description
 __all__ = [
     "MODELS",
     "AnnihilationEstimator",
+    "BSplineBank",
     "BSplineFilter",
     "Estimate",
     "EstimatorConfig",
@@ -29,7 +30,6 @@ __all__ = [
     "FilterDesignError",
     "ModelDescription",
     "ModulatingFunction",
-    "OnlineBSplineBank",
     "RunResult",
     "Term",
     "bspline_bank",

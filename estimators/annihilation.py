@@ -54,7 +54,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from .filters import BSplineBank, BSplineFilter, DelayLine, FilterDesignError
+from .filters import BSplineBank, BSplineFilter, DelayLine, FilterDesignError, push
 from .model import ModelDescription
 from .modulating import ModulatingFunction, SmoothStep, scalar_derivatives
 
@@ -148,109 +148,36 @@ class RunResult:
 class _FilteredChannels:
     """Signals through the B-spline bank and the row delays, in blocks or one sample at once.
 
-    The state lives in the arrays of :class:`BSplineBank` and :class:`DelayLine` for
-    :meth:`process`, and in plain lists for :meth:`step` (a delay line becomes a ring of
-    slots, each the list of all channels' values at one sample, so a push moves one
-    object); it moves between the two when the caller alternates.
+    :meth:`process` and :meth:`step` share the bank's and the delay lines' state (see
+    :class:`BSplineBank`).
     """
 
     def __init__(
         self, n_channels: int, dt: float, filt: BSplineFilter, kmax: int, lags: list[int]
     ) -> None:
-        self.n_channels = n_channels
-        self.dt = dt
         self.bank = BSplineBank(n_channels, dt, filt, tuple(range(kmax + 1)))
         self.lag_lines = {
             (k, i): DelayLine(n_channels, lag)
             for k in range(kmax + 1)
             for i, lag in enumerate(lags)
         }
-        self.ls: dict | None = None
+        self.rings: dict | None = None  # the delay lines as rings while step() owns them
 
     def process(self, x: np.ndarray) -> dict[tuple[int, int], np.ndarray]:
         """Filter a block ``(channels, n)``; return ``{(k, row delay): (channels, n)}``."""
-        self._to_arrays()
+        if self.rings is not None:
+            for key, line in self.lag_lines.items():
+                line.from_ring(self.rings[key])
+            self.rings = None
         filtered = self.bank.process(x)
         return {key: line.delayed(filtered[key[0]]) for key, line in self.lag_lines.items()}
 
-    def _to_lists(self) -> None:
-        b = self.bank
-
-        def ring(line: DelayLine) -> list:
-            return [line.buf.T.tolist(), 0]
-
-        self.ls = {
-            "prev": [p.tolist() for p in b.prev],
-            "acc": [a.tolist() for a in b.acc],
-            "inc": [ring(line) for line in b.inc_lines],
-            "comb": {k: [ring(line) for line in lines] for k, lines in b.comb_lines.items()},
-            "blag": {k: ring(line) for k, line in b.lag_lines.items()},
-            "rlag": {key: ring(line) for key, line in self.lag_lines.items()},
-        }
-
-    def _to_arrays(self) -> None:
-        ls, self.ls = self.ls, None
-        if ls is None:
-            return
-        n_ch = self.n_channels
-
-        def buf(ring: list) -> np.ndarray:
-            slots, i = ring
-            if not slots:
-                return np.zeros((n_ch, 0))
-            return np.array(slots[i:] + slots[:i]).reshape(len(slots), n_ch).T.copy()
-
-        b = self.bank
-        b.prev = [np.array(p) for p in ls["prev"]]
-        b.acc = [np.array(a) for a in ls["acc"]]
-        for line, r in zip(b.inc_lines, ls["inc"], strict=True):
-            line.buf = buf(r)
-        for k, lines in b.comb_lines.items():
-            for line, r in zip(lines, ls["comb"][k], strict=True):
-                line.buf = buf(r)
-        for k, line in b.lag_lines.items():
-            line.buf = buf(ls["blag"][k])
-        for key, line in self.lag_lines.items():
-            line.buf = buf(ls["rlag"][key])
-
-    @staticmethod
-    def _push(ring: list, values: list[float]) -> list[float]:
-        """Push one sample (all channels) into a ring; return the one it held (delayed)."""
-        slots, i = ring
-        if not slots:
-            return values
-        old = slots[i]
-        slots[i] = values
-        ring[1] = i + 1 if i + 1 < len(slots) else 0
-        return old
-
     def step(self, z: list[float]) -> dict[tuple[int, int], list[float]]:
         """:meth:`process` for one sample of every channel, in plain floats."""
-        if self.ls is None:
-            self._to_lists()
-        ls, bank, push = self.ls, self.bank, self._push
-        half_dt = 0.5 * self.dt
-        stages = [z]
-        for j in range(bank.n_box):
-            x = stages[-1]
-            prev, acc = ls["prev"][j], ls["acc"][j]
-            if bank.started:
-                inc = [(xc + pc) * half_dt for xc, pc in zip(x, prev, strict=True)]
-            else:
-                inc = [0.0] * len(x)
-            ls["prev"][j] = list(x)
-            old = push(ls["inc"][j], inc)
-            out = [a + (i - o) for a, i, o in zip(acc, inc, old, strict=True)]
-            ls["acc"][j] = out
-            stages.append(out)
-        bank.started = True
-        outputs = {}
-        for k in bank.derivatives:
-            v = stages[bank.order - k]
-            for r in ls["comb"][k]:
-                v = [a - b for a, b in zip(v, push(r, v), strict=True)]
-            outputs[k] = push(ls["blag"][k], v)
-        return {key: push(r, outputs[key[0]]) for key, r in ls["rlag"].items()}
+        if self.rings is None:
+            self.rings = {key: line.to_ring() for key, line in self.lag_lines.items()}
+        outputs = self.bank.step(z)
+        return {key: push(ring, outputs[key[0]]) for key, ring in self.rings.items()}
 
 
 class AnnihilationCore:

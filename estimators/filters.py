@@ -160,13 +160,41 @@ class DelayLine:
             self.buf = full[:, n:].copy()
         return out
 
+    def to_ring(self) -> list:
+        """The buffer as a ring ``[slots, index]`` for :func:`push`.
+
+        Each slot is the list of all channels' values at one sample, the oldest at the
+        index, so a push moves one object whatever the number of channels.
+        """
+        return [self.buf.T.tolist(), 0]
+
+    def from_ring(self, ring: list) -> None:
+        """Take the buffer back from a ring made by :meth:`to_ring`."""
+        slots, i = ring
+        channels = self.buf.shape[0]
+        if slots:
+            self.buf = np.array(slots[i:] + slots[:i]).reshape(len(slots), channels).T.copy()
+
+
+def push(ring: list, values: list[float]) -> list[float]:
+    """Push one sample (all channels) into a ring; return the one it held (delayed)."""
+    slots, i = ring
+    if not slots:
+        return values
+    old = slots[i]
+    slots[i] = values
+    ring[1] = i + 1 if i + 1 < len(slots) else 0
+    return old
+
 
 class BSplineBank:
     """The filters ``s^k h`` applied to a stream of chunks, vectorised over samples.
 
     The state (box sums, last inputs, delay lines) is carried from chunk to chunk, so any
-    chunking gives the same bits as one call; the arithmetic is the one of the module
-    docstring, in the same order as :class:`OnlineBSplineBank`.
+    chunking gives the same bits as one call. :meth:`step` runs the same recursions, in the
+    same order, on one sample of plain floats (the online realisation: O(1) work per
+    sample, no numpy call); the state moves between arrays and lists when the caller
+    alternates.
 
     Args:
         n_channels: Number of signals filtered in parallel.
@@ -204,6 +232,58 @@ class BSplineBank:
         self.inc_lines = [DelayLine(c, d) for _ in range(self.n_box)]
         self.comb_lines = {k: [DelayLine(c, d) for _ in range(k)] for k in self.derivatives}
         self.lag_lines = {k: DelayLine(c, self.lag) for k in self.derivatives}
+        self.ls: dict | None = None  # the state as lists while step() owns it
+
+    def _to_lists(self) -> None:
+        self.ls = {
+            "prev": [p.tolist() for p in self.prev],
+            "acc": [a.tolist() for a in self.acc],
+            "inc": [line.to_ring() for line in self.inc_lines],
+            "comb": {k: [line.to_ring() for line in lines] for k, lines in self.comb_lines.items()},
+            "lag": {k: line.to_ring() for k, line in self.lag_lines.items()},
+        }
+
+    def _to_arrays(self) -> None:
+        ls, self.ls = self.ls, None
+        if ls is None:
+            return
+        self.prev = [np.array(p) for p in ls["prev"]]
+        self.acc = [np.array(a) for a in ls["acc"]]
+        for line, ring in zip(self.inc_lines, ls["inc"], strict=True):
+            line.from_ring(ring)
+        for k, lines in self.comb_lines.items():
+            for line, ring in zip(lines, ls["comb"][k], strict=True):
+                line.from_ring(ring)
+        for k, line in self.lag_lines.items():
+            line.from_ring(ls["lag"][k])
+
+    def step(self, x: list[float]) -> dict[int, list[float]]:
+        """One sample of every channel; return ``{k: outputs}`` at this sample."""
+        if self.ls is None:
+            self._to_lists()
+        ls = self.ls
+        half_dt = 0.5 * self.dt
+        stages = [x]
+        for j in range(self.n_box):
+            z = stages[-1]
+            prev, acc = ls["prev"][j], ls["acc"][j]
+            if self.started:
+                inc = [(zc + pc) * half_dt for zc, pc in zip(z, prev, strict=True)]
+            else:
+                inc = [0.0] * len(z)
+            ls["prev"][j] = list(z)
+            old = push(ls["inc"][j], inc)
+            out = [a + (i - o) for a, i, o in zip(acc, inc, old, strict=True)]
+            ls["acc"][j] = out
+            stages.append(out)
+        self.started = True
+        outputs = {}
+        for k in self.derivatives:
+            v = stages[self.order - k]
+            for ring in ls["comb"][k]:
+                v = [a - b for a, b in zip(v, push(ring, v), strict=True)]
+            outputs[k] = push(ls["lag"][k], v)
+        return outputs
 
     def _box(self, j: int, x: np.ndarray) -> np.ndarray:
         inc = np.empty_like(x)
@@ -219,6 +299,7 @@ class BSplineBank:
 
     def process(self, x: np.ndarray) -> dict[int, np.ndarray]:
         """Filter one chunk ``(n_channels, n)``; return ``{k: (s^k h) * x}`` on it."""
+        self._to_arrays()
         x = np.asarray(x, dtype=np.float64)
         if x.ndim != 2 or x.shape[0] != self.n_channels or x.shape[1] == 0:
             raise ValueError(
@@ -256,94 +337,3 @@ def bspline_bank(
     x2 = x[None] if flat else x
     out = BSplineBank(x2.shape[0], dt, filt, derivatives).process(x2)
     return {k: v[0] if flat else v for k, v in out.items()}
-
-
-# ------------------------------------------------------------------------ online
-
-
-class _Ring:
-    """A fixed-length delay line of floats (``pop`` returns the value ``length`` pushes ago)."""
-
-    __slots__ = ("buf", "i", "length")
-
-    def __init__(self, length: int) -> None:
-        self.length = length
-        self.buf = [0.0] * max(length, 1)
-        self.i = 0
-
-    def push(self, value: float) -> float:
-        if self.length == 0:
-            return value
-        old = self.buf[self.i]
-        self.buf[self.i] = value
-        self.i += 1
-        if self.i == self.length:
-            self.i = 0
-        return old
-
-
-class OnlineBSplineBank:
-    """The recursions of :func:`bspline_bank`, one sample at a time (O(1) per sample).
-
-    Args:
-        n_channels: Number of signals filtered in parallel.
-        dt: Sample period [s].
-        filt: The kernel.
-        derivatives: The orders ``k`` to output, each in ``[0, N]``.
-    """
-
-    def __init__(
-        self,
-        n_channels: int,
-        dt: float,
-        filt: BSplineFilter,
-        derivatives: list[int] | tuple[int, ...],
-    ) -> None:
-        self.d, self.lag = filt.samples(dt)
-        self.dt = dt
-        self.half_dt = 0.5 * dt
-        self.order = filt.order
-        self.derivatives = tuple(derivatives)
-        for k in self.derivatives:
-            if not 0 <= k <= self.order:
-                raise FilterDesignError(
-                    f"derivative order must be in [0, {self.order}], actual value: {k!r}"
-                )
-        self.n_channels = n_channels
-        self.n_box = self.order - min(self.derivatives)
-        self.reset()
-
-    def reset(self) -> None:
-        """Forget all samples (back to ``t = 0``)."""
-        c, d = self.n_channels, self.d
-        self.first = True
-        self.prev = [[0.0] * c for _ in range(self.n_box)]  # stage inputs at n - 1
-        self.acc = [[0.0] * c for _ in range(self.n_box)]  # running box sums
-        self.inc_rings = [[_Ring(d) for _ in range(c)] for _ in range(self.n_box)]
-        self.comb_rings = {
-            k: [[_Ring(d) for _ in range(c)] for _ in range(k)] for k in self.derivatives
-        }
-        self.lag_rings = {k: [_Ring(self.lag) for _ in range(c)] for k in self.derivatives}
-
-    def update(self, x: list[float]) -> dict[int, list[float]]:
-        """Push one sample of every channel; return ``{k: outputs}`` at this sample."""
-        stages = [list(x)]
-        half_dt = self.half_dt
-        for j in range(self.n_box):
-            z = stages[-1]
-            prev, acc, rings = self.prev[j], self.acc[j], self.inc_rings[j]
-            out = [0.0] * len(z)
-            for c, zc in enumerate(z):
-                inc = 0.0 if self.first else (zc + prev[c]) * half_dt
-                prev[c] = zc
-                acc[c] = acc[c] + (inc - rings[c].push(inc))
-                out[c] = acc[c]
-            stages.append(out)
-        self.first = False
-        result = {}
-        for k in self.derivatives:
-            y = stages[self.order - k]
-            for ring_row in self.comb_rings[k]:
-                y = [yc - ring.push(yc) for yc, ring in zip(y, ring_row, strict=True)]
-            result[k] = [ring.push(yc) for yc, ring in zip(y, self.lag_rings[k], strict=True)]
-        return result

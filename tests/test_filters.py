@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from impulsive_gym.estimators.filters import (
+    BSplineBank,
     BSplineFilter,
     FilterDesignError,
-    OnlineBSplineBank,
     bspline_bank,
 )
 
@@ -54,14 +54,25 @@ def test_online_equals_batch_bit_for_bit_and_chunks_equal_one_call():
     filt = BSplineFilter(3, 0.07, delay=0.03)
     ks = [0, 1, 2, 3]
     batch = bspline_bank(x, 0.01, filt, ks)
-    bank = OnlineBSplineBank(3, 0.01, filt, ks)
+    bank = BSplineBank(3, 0.01, filt, ks)
     online = {k: np.empty_like(x) for k in ks}
     for n in range(x.shape[1]):
-        out = bank.update(list(x[:, n]))
+        out = bank.step(list(x[:, n]))
         for k in ks:
             online[k][:, n] = out[k]
     for k in ks:
         np.testing.assert_array_equal(online[k], batch[k])
+    # alternating blocks and single samples on one bank: the same bits again
+    mixed = BSplineBank(3, 0.01, filt, ks)
+    parts = []
+    for i, (lo, hi) in enumerate(((0, 500), (500, 700), (700, 1500), (1500, 2000))):
+        if i % 2:
+            steps = [mixed.step(list(x[:, n])) for n in range(lo, hi)]
+            parts.append({k: np.stack([out[k] for out in steps], axis=1) for k in ks})
+        else:
+            parts.append(mixed.process(x[:, lo:hi]))
+    for k in ks:
+        np.testing.assert_array_equal(np.concatenate([p[k] for p in parts], axis=1), batch[k])
 
 
 def test_ten_million_samples_do_not_drift_from_the_discrete_convolution():
