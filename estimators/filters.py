@@ -35,9 +35,10 @@ weighted 1/2 (the signal jumps at ``t = 0``): the error is ``O(dt^2)``. The comb
 ``c_n = x_n - x_{n-D}`` come after the boxes, where the signal is continuous, so they are
 exact; the delay is a shift by ``L`` samples. (Cascading ``N`` pure integrators first and
 the combs after, the classic CIC order, drifts in float64; the interleaved running sum
-does not.) The batch realisation (:func:`bspline_bank`) evaluates exactly the same
-recursions with ``numpy.cumsum`` and gives the same bits as the online one
-(:class:`OnlineBSplineBank`).
+does not.) The batch realisation (:meth:`BSplineBank.process`, :func:`bspline_bank`)
+evaluates the recursions with ``numpy.cumsum``; the online one (:meth:`BSplineBank.step`)
+evaluates the same recursions, in the same order, one sample at a time, and gives the
+same bits.
 """
 
 from __future__ import annotations
