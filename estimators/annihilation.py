@@ -318,8 +318,7 @@ class AnnihilationCore:
                     if m == 0:
                         c[("1",)] = 1.0
                 elif isinstance(times, ModulatingFunction):
-                    times(np.empty(0), m)  # fills the coefficient cache
-                    const, harmonics = times._cache[m]
+                    const, harmonics = times.real_coefficients(m)
                     if const:
                         c[("1",)] = const
                     for h, cos_c, sin_c in harmonics:

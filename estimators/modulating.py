@@ -88,9 +88,12 @@ class ModulatingFunction:
         k = np.arange(-self.degree, self.degree + 1)
         return self.coeffs * (1j * k * self.omega) ** m
 
-    def __call__(self, t: np.ndarray | float, m: int = 0) -> np.ndarray:
-        """``alpha^{(m)}(t)``, exact, for ``t`` of any shape [s]."""
-        t = np.asarray(t, dtype=np.float64)
+    def real_coefficients(self, m: int) -> tuple[float, list[tuple[int, float, float]]]:
+        """``alpha^{(m)} = const + sum_j (cos_j cos(j w t) + sin_j sin(j w t))`` (cached).
+
+        Returns:
+            ``(const, [(j, cos_j, sin_j), ...])``: the real form, pairing ``k`` and ``-k``.
+        """
         if m not in self._cache:
             c = self.derivative_coeffs(m)[self.degree :]
             self._cache[m] = (
@@ -100,16 +103,11 @@ class ModulatingFunction:
                     for j in range(1, self.degree + 1)
                 ],
             )
-        const, harmonics = self._cache[m]
-        # Real part of sum_k c_k e^{i k w t}: pair k and -k.
-        out = np.full(t.shape, const)
-        for j, cos_c, sin_c in harmonics:
-            phase = (j * self.omega) * t
-            if cos_c:
-                out = out + cos_c * np.cos(phase)
-            if sin_c:
-                out = out + sin_c * np.sin(phase)
-        return out
+        return self._cache[m]
+
+    def __call__(self, t: np.ndarray | float, m: int = 0) -> np.ndarray:
+        """``alpha^{(m)}(t)``, exact, for ``t`` of any shape [s]."""
+        return self.evaluate(t, [m])[m]
 
     def evaluate(
         self, t: np.ndarray, orders: range | list[int], trig: dict | None = None
@@ -130,8 +128,7 @@ class ModulatingFunction:
                 trig[w] = (np.cos(w * t), np.sin(w * t))
         out = {}
         for m in orders:
-            self(t[:0], m)  # fills the coefficient cache
-            const, harmonics = self._cache[m]
+            const, harmonics = self.real_coefficients(m)
             val = np.full(t.shape, const)
             for j, cos_c, sin_c in harmonics:
                 cos_t, sin_t = trig[j * self.omega]
@@ -224,13 +221,7 @@ class SmoothStep:
 
     def __call__(self, t: np.ndarray | float, m: int = 0) -> np.ndarray:
         """``alpha^{(m)}(t)``, exact (Leibniz rule for the product with ``times``)."""
-        t = np.asarray(t, dtype=np.float64)
-        if self.times is None:
-            return self._step(t, m)
-        out = np.zeros(t.shape)
-        for i in range(m + 1):
-            out = out + math.comb(m, i) * self._step(t, i) * self.times(t, m - i)
-        return out
+        return self.evaluate(t, [m])[m]
 
     def evaluate(
         self, t: np.ndarray, orders: range | list[int], trig: dict | None = None
@@ -283,9 +274,7 @@ def scalar_derivatives(alpha: ModulatingFunction | SmoothStep, t: float, top: in
             for j in range(1, alpha.degree + 1)
         ]
         for m in range(top + 1):
-            if m not in alpha._cache:
-                alpha(np.empty(0), m)  # fills the coefficient cache
-            const, harmonics = alpha._cache[m]
+            const, harmonics = alpha.real_coefficients(m)
             val = const
             for j, cos_c, sin_c in harmonics:
                 cj, sj = trig[j - 1]
