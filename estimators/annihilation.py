@@ -54,7 +54,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from .filters import BSplineBank, BSplineFilter, DelayLine, FilterDesignError, push
+from .filters import BSplineBank, BSplineFilter, DelayLine, FilterDesignError, grid_samples, push
 from .model import ModelDescription
 from .modulating import ModulatingFunction, SmoothStep, scalar_derivatives
 
@@ -232,10 +232,8 @@ class AnnihilationCore:
         for alpha in config.alphas:
             alpha.check_annihilates(n)
         self.n_cols = len(config.alphas)
-        filt.samples(self.dt)  # the knots must lie on the sampling grid
-        self.lags = [
-            BSplineFilter(1, filt.knot, tau).samples(self.dt)[1] for tau in config.row_delays
-        ]
+        self.knot_samples, self.own_lag = filt.samples(self.dt)  # on the sampling grid
+        self.lags = [grid_samples("row delay", tau, self.dt) for tau in config.row_delays]
         # Signals: alpha_j^{(m)} g_label for every label, j, and m <= its max order.
         self.signals = [
             (label, j, m)
@@ -344,8 +342,7 @@ class AnnihilationCore:
             ((p * self.n_square + r) * self.n_cols + j, (k, lag_i), s, w)
             for p, r, j, k, lag_i, s, w in self.basis_square_combos
         ]
-        d, own_lag = self.config.filt.samples(self.dt)
-        window = self.config.filt.order * d + own_lag + max(self.lags)
+        window = self.config.filt.order * self.knot_samples + self.own_lag + max(self.lags)
         self.n_switch = math.ceil(rise / self.dt) + window + 2
 
     def reset(self) -> None:

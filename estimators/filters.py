@@ -53,6 +53,19 @@ class FilterDesignError(ValueError):
     """A filter that cannot be realised on the sampling grid or violates the dwell bound."""
 
 
+def grid_samples(name: str, value: float, dt: float) -> int:
+    """A duration [s] as a whole number of samples of ``dt`` (to 1e-9), or the error."""
+    if not (0 < dt < math.inf):
+        raise FilterDesignError(f"dt must be finite and > 0 [s], actual value: {dt!r}")
+    n = round(value / dt)
+    if abs(n * dt - value) > 1e-9 * max(value, dt):
+        raise FilterDesignError(
+            f"{name} must be a whole number of samples of dt = {dt!r} s, "
+            f"actual value: {value!r} s ({value / dt!r} samples)"
+        )
+    return int(n)
+
+
 @dataclasses.dataclass(frozen=True)
 class BSplineFilter:
     """The kernel ``h(s) = e^{-s tau} ((1 - e^{-sT}) / s)^N``.
@@ -88,22 +101,12 @@ class BSplineFilter:
         Raises:
             FilterDesignError: If ``T / dt`` or ``tau / dt`` is not an integer (to 1e-9).
         """
-        if not (0 < dt < math.inf):
-            raise FilterDesignError(f"dt must be finite and > 0 [s], actual value: {dt!r}")
-        out = []
-        for name, value in (("knot", self.knot), ("delay", self.delay)):
-            n = round(value / dt)
-            if abs(n * dt - value) > 1e-9 * max(value, dt):
-                raise FilterDesignError(
-                    f"{name} must be a whole number of samples of dt = {dt!r} s, "
-                    f"actual value: {value!r} s ({value / dt!r} samples)"
-                )
-            out.append(int(n))
-        if out[0] < 1:
+        d = grid_samples("knot", self.knot, dt)
+        if d < 1:
             raise FilterDesignError(
                 f"knot must span at least one sample, actual value: {self.knot!r}"
             )
-        return out[0], out[1]
+        return d, grid_samples("delay", self.delay, dt)
 
     def kernel(self, t: np.ndarray, k: int = 0) -> np.ndarray:
         """Exact values of the kernel ``s^k h`` at times ``t`` [s], for ``k < N``.
