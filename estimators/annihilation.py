@@ -772,25 +772,35 @@ class AnnihilationEstimator:
                 f"t, y and u must have one length, actual lengths: {len(t)}, {len(y)}, {len(u)}"
             )
         expected = (self.core.n + np.arange(len(t))) * self.dt
-        bad = np.abs(t - expected) > 1e-6 * self.dt + 1e-9 * np.abs(expected)
+        bad = self._off_grid(t, expected)
         if bad.any():
             i = int(np.argmax(bad))
-            raise EstimatorInputError(
-                f"samples must be uniform with dt = {self.dt!r} s from t = 0: sample "
-                f"{self.core.n + i} has t = {float(t[i])!r}, expected {float(expected[i])!r}"
-            )
+            raise self._grid_error(self.core.n + i, t[i], expected[i])
         return expected, y, u
 
+    def _off_grid(self, t: np.ndarray | float, expected: np.ndarray | float) -> np.ndarray | bool:
+        """Whether sample times miss the grid ``n dt`` (arrays or plain floats; NaN misses)."""
+        on_grid = abs(t - expected) <= 1e-6 * self.dt + 1e-9 * abs(expected)
+        return ~on_grid if isinstance(on_grid, np.ndarray) else not on_grid
+
+    def _grid_error(self, index: int, t: float, expected: float) -> EstimatorInputError:
+        return EstimatorInputError(
+            f"samples must be uniform with dt = {self.dt!r} s from t = 0: sample "
+            f"{index} has t = {float(t)!r}, expected {float(expected)!r}"
+        )
+
+    def _reported(self, name: str, value: np.ndarray | float) -> tuple[str, np.ndarray | float]:
+        """An unknown's reported name and value (e.g. ``m = m_inv ** -1``)."""
+        if name not in self.report:
+            return name, value
+        new, power = self.report[name]
+        if isinstance(value, np.ndarray):
+            with np.errstate(divide="ignore", invalid="ignore"):
+                return new, value**power
+        return new, (value**power if value else math.inf)
+
     def _params(self, theta: np.ndarray) -> dict[str, np.ndarray]:
-        out = {}
-        for i, name in enumerate(self.unknowns):
-            if name in self.report:
-                new, power = self.report[name]
-                with np.errstate(divide="ignore", invalid="ignore"):
-                    out[new] = theta[:, i] ** power
-            else:
-                out[name] = theta[:, i]
-        return out
+        return dict(self._reported(name, theta[:, i]) for i, name in enumerate(self.unknowns))
 
     def _estimate(self, G: np.ndarray, Q_last: np.ndarray) -> Estimate:
         theta, f, normal = solve_accumulator(G[None], self.core.monomials, len(self.unknowns))
@@ -798,31 +808,31 @@ class AnnihilationEstimator:
         gamma, zeta = self._gamma_zeta(
             Q_last, np.nan_to_num(th)[None, :].repeat(Q_last.shape[-1], 0)
         )
-        return self._finish(th, float(f[0]), normal[0], float(gamma[-1]), float(zeta[-1]))
-
-    def _finish(
-        self, th: np.ndarray, f: float, normal: np.ndarray, gamma: float, zeta: float
-    ) -> Estimate:
-        """The :class:`Estimate` from the minimiser, the objective and its normal matrix."""
-        n_eq = max(self.core.n * len(self.core.minors) - len(th), 1)
-        rel = {}
         try:
-            cov = np.linalg.inv(normal) * (f / n_eq)
-            se = np.sqrt(np.maximum(np.diag(cov), 0.0))
+            inv = np.linalg.inv(normal[0])
+            se = np.sqrt(np.maximum(np.diag(inv) * (f[0] / self._n_eq()), 0.0)).tolist()
         except np.linalg.LinAlgError:
-            se = np.full(len(th), np.inf)
-        for i, name in enumerate(self.unknowns):
-            r = float(se[i] / abs(th[i])) if th[i] else math.inf
+            se = [math.inf] * len(th)
+        return self._finish(th.tolist(), se, float(gamma[-1]), float(zeta[-1]))
+
+    def _n_eq(self) -> int:
+        """Equations behind the least squares, less the unknowns (for the residual variance)."""
+        return max(self.core.n * len(self.core.minors) - len(self.unknowns), 1)
+
+    def _finish(self, th: list[float], se: list[float], gamma: float, zeta: float) -> Estimate:
+        """The :class:`Estimate` from the minimiser and its standard errors (plain floats)."""
+        params, rel = {}, {}
+        for name, value, err in zip(self.unknowns, th, se, strict=True):
+            r = err / abs(value) if value else math.inf
             if name in self.report:  # first order: rel(theta^p) = |p| rel(theta)
-                name, power = self.report[name]
-                r *= abs(power)
-            rel[name] = r
-        identifiable = bool(
+                r *= abs(self.report[name][1])
+            new, shown = self._reported(name, value)
+            params[new], rel[new] = float(shown), r
+        identifiable = (
             self.core.n >= self.min_samples
-            and np.all(np.isfinite(th))
+            and all(math.isfinite(v) for v in th)
             and all(r < self.identifiable_rtol for r in rel.values())
         )
-        params = {k: float(v[0]) for k, v in self._params(np.asarray(th)[None, :]).items()}
         return Estimate(params, identifiable, rel, gamma, zeta, self.core.n, self.core.n_missing)
 
     def _estimate_scalar(self, G: list[list[float]], Q: list[float]) -> Estimate:
@@ -850,31 +860,11 @@ class AnnihilationEstimator:
         den = sum(x * x for x in p1)
         cross = sum(x * z for x, z in zip(p0, p1, strict=True))
         zeta = cross / den if gamma > 0 and den else math.nan
-        # _finish for one unknown without numpy calls (same formulas)
-        n_eq = max(self.core.n * len(self.core.minors) - 1, 1)
-        name = self.unknowns[0]
         try:
-            se = math.sqrt(max((f / n_eq) / normal, 0.0))
+            se = math.sqrt(max((f / self._n_eq()) / normal, 0.0))
         except (ZeroDivisionError, ValueError):
             se = math.inf
-        rel = se / abs(a) if a else math.inf
-        value = a
-        if name in self.report:
-            name, power = self.report[name]
-            rel *= abs(power)
-            value = a**power if a else math.inf
-        identifiable = (
-            self.core.n >= self.min_samples and math.isfinite(a) and rel < self.identifiable_rtol
-        )
-        return Estimate(
-            {name: float(value)},
-            identifiable,
-            {name: rel},
-            gamma,
-            zeta,
-            self.core.n,
-            self.core.n_missing,
-        )
+        return self._finish([a], [se], gamma, zeta)
 
     def _gamma_zeta(self, Q: np.ndarray, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         Q = Q[:, : self.core.n_square]
@@ -893,11 +883,8 @@ class AnnihilationEstimator:
             if u is None and self.model.uses_input:
                 raise EstimatorInputError(f"model {self.model.name!r} needs the input u")
             expected = self.core.n * self.dt
-            if not abs(float(t) - expected) <= 1e-6 * self.dt + 1e-9 * abs(expected):
-                raise EstimatorInputError(
-                    f"samples must be uniform with dt = {self.dt!r} s from t = 0: sample "
-                    f"{self.core.n} has t = {float(t)!r}, expected {expected!r}"
-                )
+            if self._off_grid(float(t), expected):
+                raise self._grid_error(self.core.n, t, expected)
             Q, G = self.core.step(expected, float(y), 0.0 if u is None else float(u))
             return self._estimate_scalar(G, Q)
         tt, yy, uu = self._check(np.array([t]), np.array([y]), None if u is None else np.array([u]))
