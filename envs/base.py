@@ -95,17 +95,9 @@ class PlantParams:
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
-            if value is None:
-                continue
-            if isinstance(value, bool) or not isinstance(value, int | float | np.floating):
-                raise ValueError(
-                    f"{type(self).__name__}.{f.name} must be a real number, actual value: {value!r}"
-                )
-            if not math.isfinite(value):
-                raise ValueError(
-                    f"{type(self).__name__}.{f.name} must be finite, actual value: {value!r}"
-                )
-            object.__setattr__(self, f.name, float(value))
+            if value is not None:
+                value = real_value(f"{type(self).__name__}.{f.name}", value)
+                object.__setattr__(self, f.name, value)
         self._validate()
 
     def _validate(self) -> None:
