@@ -1,0 +1,464 @@
+r"""Stage 2: output-error fit on the smooth segments, the oracle, the naive fit and the CRLB.
+
+Given switch instants, the whole record is fitted by the model of :mod:`.segments`
+(simulate-and-fit: maximum likelihood under white Gaussian noise): the unknowns
+``theta``, the initial state and one nuisance per switch (velocity jump or new level),
+and optionally the instants themselves. ``y`` (and for the pendulum ``y'``) is continuous
+across switches, so every segment informs its neighbours: the pendulum needs this to
+approach its bound (per-segment fits leave the slow swing's two constants free on each
+segment).
+
+The nuisances are initialised segment by segment (each segment starts from where the
+previous one ended; one small fit each), then everything is fitted jointly by
+trust-region least squares (:func:`scipy.optimize.least_squares`, analytic Jacobian).
+Several starts for ``theta`` (the stage-1 estimate and values around it) are tried and
+the smallest residual kept.
+
+Baselines: :func:`oracle_fit` is the same fit told the true instants (held fixed);
+:func:`naive_fit` ignores the impulses (one smooth segment); :func:`crlb` is the
+Cramér-Rao bound ``sqrt([(J^T J)^{-1}]_{theta theta}) sigma`` for Gaussian noise of std
+``sigma``, with the instants fixed and the initial state and jump sizes as nuisance
+parameters, ``J`` the Jacobian of the noise-free output.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from .segments import SegmentModel, pack, simulate
+
+
+class RefineError(ValueError):
+    """Bad input to a stage-2 fit."""
+
+
+@dataclasses.dataclass
+class SegmentFit:
+    """The result of an output-error fit.
+
+    Attributes:
+        theta: Fitted unknowns ``{name: value}``.
+        stderr: Their standard errors from the fit (``sigma_hat^2 (J^T J)^{-1}``).
+        x0: Fitted initial state ``(y0, y'0[, F0])`` at the first sample.
+        eta: One nuisance per switch (velocity jump or new level).
+        switch_times: The instants used [s] (fitted when they were free), absolute.
+        signs: The per-segment signs used.
+        rss: Residual sum of squares.
+        noise_std: ``sqrt(rss / (n - n_params))``, the noise level the fit leaves.
+        y_fit: Model output at the samples.
+        n_starts: Starts tried.
+    """
+
+    theta: dict[str, float]
+    stderr: dict[str, float]
+    x0: tuple[float, ...]
+    eta: np.ndarray
+    switch_times: np.ndarray
+    signs: np.ndarray
+    rss: float
+    noise_std: float
+    y_fit: np.ndarray
+    n_starts: int
+
+
+def _check_record(t, y, u, model: SegmentModel):
+    t = np.asarray(t, dtype=np.float64).reshape(-1)
+    y = np.asarray(y, dtype=np.float64).reshape(-1)
+    if len(t) < 4 or len(t) != len(y):
+        raise RefineError(f"t and y must have one length >= 4, actual lengths: {len(t)}, {len(y)}")
+    if u is None:
+        if model.uses_input:
+            raise RefineError(f"model {model.name!r} needs the input u")
+        u = np.zeros_like(y)
+    u = np.asarray(u, dtype=np.float64).reshape(-1)
+    if len(u) != len(y):
+        raise RefineError(f"u must have the length of y ({len(y)}), actual length: {len(u)}")
+    for name, arr in (("t", t), ("y", y), ("u", u)):
+        if not np.all(np.isfinite(arr)):
+            i = int(np.argmax(~np.isfinite(arr)))
+            raise RefineError(f"{name} must be finite, sample {i} is {arr[i]!r}")
+    dt = (t[-1] - t[0]) / (len(t) - 1)
+    if not dt > 0 or np.max(np.abs(np.diff(t) - dt)) > 1e-6 * dt:
+        raise RefineError("t must be uniformly sampled and increasing")
+    return t, y, u, float(dt)
+
+
+def _segment_bounds(taus_rel: np.ndarray, n: int, dt: float) -> np.ndarray:
+    """First sample index of each segment (and ``n``): sample ``i`` follows ``tau <= t_i``."""
+    first = np.ceil(taus_rel / dt - 1e-9).astype(int)
+    return np.concatenate([[0], np.clip(first, 0, n), [n]])
+
+
+def segment_signs(y: np.ndarray, taus_rel: np.ndarray, dt: float) -> np.ndarray:
+    """``sgn y`` on each segment (from the mean of its samples; alternating if empty)."""
+    bounds = _segment_bounds(taus_rel, len(y), dt)
+    signs = np.empty(len(bounds) - 1)
+    for k in range(len(signs)):
+        seg = y[bounds[k] : bounds[k + 1]]
+        if len(seg) and np.mean(seg) != 0:
+            signs[k] = np.sign(np.mean(seg))
+        else:
+            signs[k] = -signs[k - 1] if k else 1.0
+    return signs
+
+
+def _local_state(model: SegmentModel, t: np.ndarray, y: np.ndarray, u, theta) -> list[float]:
+    """A quadratic through the first samples: ``(y0, y'0[, F0])`` to start the fit from."""
+    m = min(len(y), max(3, len(y) // 2))
+    c = np.polyfit(t[:m] - t[0], y[:m], 2)
+    y0, v0, a0 = float(c[2]), float(c[1]), float(2 * c[0])
+    if model.jump == "level":
+        return [y0, v0, a0 - model.acc(y0, v0, float(u[0]), theta, 1.0)[0]]
+    return [y0, v0]
+
+
+def _initial_nuisance(model, theta, y, u, taus, signs, dt):
+    """Segment-by-segment start values for the initial state and the nuisances.
+
+    Segment 0: a quadratic through its samples, then Gauss-Newton on ``x0``. Segment
+    ``k``: it starts from where segment ``k - 1`` ended; Gauss-Newton steps on its one
+    nuisance over its own samples (one step is exact where the output is linear in it).
+    """
+    n = len(y)
+    bounds = _segment_bounds(taus, n, dt)
+    t = np.arange(n) * dt
+    nth = len(theta)
+    level = model.jump == "level"
+    jump_col = nth + (2 if level else 1)
+    e0 = max(int(bounds[1]), min(n, 3))
+    x0 = _local_state(model, t[:e0], y[:e0], u, theta)
+    if e0 >= len(x0) + 1:
+        cols = slice(nth, nth + model.n_state)
+
+        def fun0(x):
+            return simulate(model, theta, x, [], [], signs[:1], dt, u, e0).y - y[:e0]
+
+        def jac0(x):
+            return jacobian(model, theta, x, [], [], signs[:1], dt, u, e0)[:, cols]
+
+        x0 = list(least_squares(fun0, x0, jac=jac0, method="lm").x)
+
+    def segment(j, state, start_t, first, last):
+        """Arguments simulating segment ``j`` from ``state`` at ``start_t`` until the
+        next switch has been applied, and the slice of its own samples.
+        """
+        off = 0 if abs(first * dt - start_t) <= 1e-12 * max(1.0, start_t) else 1
+        n_sim = off + (last - first) + (1 if last < n else 0)
+        nxt = [float(v) for v in taus[j : j + 1]]
+        dummy = [state[2] if level else 0.0] if nxt else []
+        args = (model, theta, state, dummy, nxt, signs[j : j + 2], dt, u, n_sim)
+        return args, slice(off, off + last - first)
+
+    args, _ = segment(0, x0, 0.0, 0, int(bounds[1]))
+    tr = simulate(*args)
+    etas = []
+    for k, tau in enumerate(taus):
+        tau = float(tau)
+        before = list(tr.after_switch[0])  # the dummy jump left the state unchanged
+        first, last = int(bounds[k + 1]), int(bounds[k + 2])
+        obs = y[first:last]
+
+        def run(eta, before=before, k=k, tau=tau, first=first, last=last):
+            state = list(before)
+            if level:
+                state[2] = eta
+            else:
+                state[1] += eta
+            return segment(k + 1, state, tau, first, last)
+
+        eta = before[2] if level else 0.0
+        if len(obs):
+            for _ in range(2 if model.signed or level else 1):
+                args, sl = run(eta)
+                r = simulate(*args, t_start=tau).y[sl] - obs
+                jcol = jacobian(*args, t_start=tau)[sl, jump_col]
+                den = float(jcol @ jcol)
+                if den > 0:
+                    eta -= float(jcol @ r) / den
+        etas.append(eta)
+        args, _ = run(eta)
+        tr = simulate(*args, t_start=tau)
+    return x0, etas
+
+
+# The Jacobian is integrated on a grid of about this step [s] and interpolated to the
+# samples: the columns are smooth between switches, so at 1 kHz this costs ~1e-5 of
+# their size, which moves no fixed point (noise-free data still fit to the last digits:
+# the residual, computed on every sample, vanishes there).
+JACOBIAN_STEP = 0.005
+PROBE_ITERATIONS = 4  # iterations each start gets before the best one is pursued
+
+
+def jacobian(model, theta, x0, eta, taus, signs, dt, u, n, *, t_start=0.0, time_columns=False):
+    """``d y / d p`` at the ``n`` samples (see :data:`JACOBIAN_STEP`)."""
+    stride = max(1, int(JACOBIAN_STEP / dt + 1e-9))
+    tr = simulate(
+        model,
+        theta,
+        x0,
+        eta,
+        taus,
+        signs,
+        dt,
+        u,
+        n,
+        jac=True,
+        t_start=t_start,
+        time_columns=time_columns,
+        stride=stride,
+    )
+    if stride == 1:
+        return tr.jac
+    fine = np.arange(n)
+    return np.stack([np.interp(fine, tr.index, col) for col in tr.jac.T], axis=1)
+
+
+def _fit_once(model, theta0, x0, eta0, taus0, signs, y, u, dt, free_times, fix_theta, max_nfev=60):
+    """Joint fit from one start; returns ``(p, rss, jac)``."""
+    nth, ns, n_k = len(theta0), model.n_state, len(taus0)
+    n = len(y)
+    p0 = pack(theta0, x0, eta0, taus0 if free_times else ())
+    free = np.ones(len(p0), bool)
+    if fix_theta:
+        free[:nth] = False
+
+    def full(q):
+        p = p0.copy()
+        p[free] = q
+        return p
+
+    def args(q):
+        p = full(q)
+        taus = p[nth + ns + n_k :] if free_times else taus0
+        return (
+            model,
+            p[:nth],
+            p[nth : nth + ns],
+            p[nth + ns : nth + ns + n_k],
+            taus,
+            signs,
+            dt,
+            u,
+            n,
+        )
+
+    def fun(q):
+        try:
+            r = simulate(*args(q)).y - y
+        except (ValueError, OverflowError):  # a trial step that blew the state up
+            return np.full(n, np.inf)
+        return r if np.all(np.isfinite(r)) else np.full(n, np.inf)
+
+    def jac(q):
+        return jacobian(*args(q), time_columns=free_times)[:, free]
+
+    lo = np.full(len(p0), -np.inf)
+    hi = np.full(len(p0), np.inf)
+    if free_times and n_k:
+        edges = np.concatenate([[0.0], taus0, [(n - 1) * dt]])
+        mids = 0.5 * (edges[1:] + edges[:-1])
+        lo[nth + ns + n_k :] = np.maximum(mids[:-1], taus0 - 0.5 * dt * 4)
+        hi[nth + ns + n_k :] = np.minimum(mids[1:], taus0 + 0.5 * dt * 4)
+        lo[nth + ns + n_k :] = np.minimum(lo[nth + ns + n_k :], taus0 - 1e-9)
+        hi[nth + ns + n_k :] = np.maximum(hi[nth + ns + n_k :], taus0 + 1e-9)
+    q0 = p0[free]
+    res = least_squares(
+        fun,
+        q0,
+        jac=jac,
+        bounds=(lo[free], hi[free]),
+        method="trf",
+        x_scale="jac",
+        ftol=1e-10,
+        xtol=1e-10,
+        gtol=1e-10,
+        max_nfev=max_nfev,
+    )
+    return full(res.x), float(np.dot(res.fun, res.fun)), res.jac, free
+
+
+def fit_segments(
+    model: SegmentModel,
+    t: np.ndarray,
+    y: np.ndarray,
+    u: np.ndarray | None,
+    switch_times: Sequence[float],
+    theta0: Sequence[float] | dict,
+    *,
+    free_times: bool = True,
+    spread: Sequence[float] = (1.0, 0.9, 1.1),
+    fix_theta: bool = False,
+) -> SegmentFit:
+    """Output-error fit of the whole record with the given switch instants.
+
+    Args:
+        model: The plant (:func:`~.segments.segment_model`).
+        t: Sample times [s], uniform.
+        y: Measured output.
+        u: Input samples (held over each period), or None for a plant without input.
+        switch_times: Switch instants [s] (absolute, as ``t``), increasing.
+        theta0: Start value of the unknowns (sequence in ``model.theta`` order or dict).
+        free_times: Fit the instants too (each within two samples of its start value).
+        spread: Starts ``theta0 * c`` for each ``c``: each gets a few iterations, the one
+            with the smallest residual is fitted to convergence.
+        fix_theta: Hold ``theta`` at ``theta0`` (fit the nuisances only).
+
+    Returns:
+        The fit.
+
+    Raises:
+        RefineError: On a malformed record, instants outside it or not increasing, or a
+            non-finite start.
+    """
+    t, y, u, dt = _check_record(t, y, u, model)
+    if isinstance(theta0, dict):
+        theta0 = [theta0[name] for name in model.theta]
+    theta0 = np.asarray(theta0, dtype=np.float64).reshape(-1)
+    if len(theta0) != len(model.theta) or not np.all(np.isfinite(theta0)):
+        raise RefineError(
+            f"theta0 must hold {len(model.theta)} finite values {model.theta}, "
+            f"actual value: {theta0.tolist()!r}"
+        )
+    taus = np.asarray(switch_times, dtype=np.float64).reshape(-1) - t[0]
+    if len(taus) and (
+        not np.all(np.isfinite(taus))
+        or np.any(np.diff(taus) <= 0)
+        or taus[0] <= 0
+        or taus[-1] >= t[-1] - t[0]
+    ):
+        raise RefineError(
+            "switch_times must be finite, increasing and inside the record "
+            f"({t[0]!r}, {t[-1]!r}) s, actual value: {(taus + t[0]).tolist()!r}"
+        )
+    signs = segment_signs(y, taus, dt) if model.signed else np.ones(len(taus) + 1)
+    best = None
+    starts = [1.0] if fix_theta else list(spread)
+    x0, eta = _initial_nuisance(model, theta0, y, u, taus, signs, dt)
+    nth, ns, n_k = len(theta0), model.n_state, len(taus)
+    # Every start gets a few iterations; the one with the smallest residual is then
+    # fitted to convergence (and kept only if it did not get worse).
+    for c in starts:
+        fit = _fit_once(
+            model,
+            theta0 * c,
+            x0,
+            eta,
+            taus,
+            signs,
+            y,
+            u,
+            dt,
+            free_times,
+            fix_theta,
+            max_nfev=PROBE_ITERATIONS if len(starts) > 1 else 60,
+        )
+        if best is None or fit[1] < best[1]:
+            best = fit
+    if len(starts) > 1:
+        p = best[0]
+        fit = _fit_once(
+            model,
+            p[:nth],
+            p[nth : nth + ns],
+            p[nth + ns : nth + ns + n_k],
+            p[nth + ns + n_k :] if free_times else taus,
+            signs,
+            y,
+            u,
+            dt,
+            free_times,
+            fix_theta,
+        )
+        if fit[1] <= best[1]:
+            best = fit
+    p, rss, J, free = best
+    dof = max(1, len(y) - int(free.sum()))
+    noise = math.sqrt(rss / dof)
+    stderr = dict.fromkeys(model.theta, math.nan)
+    if not fix_theta:
+        try:
+            cov = np.linalg.pinv(J.T @ J) * noise**2
+            stderr = {
+                name: float(math.sqrt(max(cov[i, i], 0.0))) for i, name in enumerate(model.theta)
+            }
+        except np.linalg.LinAlgError:
+            pass
+    taus_fit = p[nth + ns + n_k :] if free_times else taus
+    tr = simulate(
+        model,
+        p[:nth],
+        p[nth : nth + ns],
+        p[nth + ns : nth + ns + n_k],
+        taus_fit,
+        signs,
+        dt,
+        u,
+        len(y),
+    )
+    return SegmentFit(
+        theta={name: float(p[i]) for i, name in enumerate(model.theta)},
+        stderr=stderr,
+        x0=tuple(float(v) for v in p[nth : nth + ns]),
+        eta=np.array(p[nth + ns : nth + ns + n_k]),
+        switch_times=np.asarray(taus_fit) + t[0],
+        signs=signs,
+        rss=rss,
+        noise_std=noise,
+        y_fit=tr.y,
+        n_starts=len(starts),
+    )
+
+
+def oracle_fit(model, t, y, u, true_switch_times, theta0, **kwargs) -> SegmentFit:
+    """The stage-2 fit told the true instants (held fixed): the baseline it should match."""
+    return fit_segments(model, t, y, u, true_switch_times, theta0, free_times=False, **kwargs)
+
+
+def naive_fit(model, t, y, u, theta0, **kwargs) -> SegmentFit:
+    """The same output-error fit ignoring the impulses: one smooth segment."""
+    return fit_segments(model, t, y, u, [], theta0, free_times=False, **kwargs)
+
+
+def crlb(
+    model: SegmentModel,
+    t: np.ndarray,
+    y_clean: np.ndarray,
+    u: np.ndarray | None,
+    switch_times: Sequence[float],
+    theta: Sequence[float] | dict,
+    noise_std: float,
+) -> dict[str, float]:
+    """Cramér-Rao bound on the std of each unknown, for white Gaussian noise.
+
+    The instants are fixed (known); the initial state and the jump sizes (levels) are
+    nuisance parameters, taken from a fit of the noise-free record ``y_clean`` with
+    ``theta`` held at its true value. Fisher information ``J^T J / sigma^2`` with ``J``
+    the Jacobian of the sampled output with respect to all parameters.
+
+    Args:
+        model: The plant.
+        t: Sample times [s].
+        y_clean: The noise-free output.
+        u: Input samples or None.
+        switch_times: The true instants [s].
+        theta: The true unknowns.
+        noise_std: Noise std, in the units of ``y``, > 0.
+
+    Returns:
+        ``{name: bound on the std}``.
+    """
+    if not (0 < noise_std < math.inf):
+        raise RefineError(f"noise_std must be finite and > 0, actual value: {noise_std!r}")
+    fit = fit_segments(model, t, y_clean, u, switch_times, theta, free_times=False, fix_theta=True)
+    t_arr, y_arr, u_arr, dt = _check_record(t, y_clean, u, model)
+    th = [fit.theta[name] for name in model.theta] if isinstance(theta, dict) else list(theta)
+    taus = fit.switch_times - t_arr[0]
+    tr = simulate(model, th, fit.x0, fit.eta, taus, fit.signs, dt, u_arr, len(y_arr), jac=True)
+    info = tr.jac.T @ tr.jac / noise_std**2
+    cov = np.linalg.pinv(info)
+    return {name: float(math.sqrt(cov[i, i])) for i, name in enumerate(model.theta)}
