@@ -15,6 +15,7 @@ from .annihilation import (
     RunResult,
 )
 from .filters import BSplineBank, BSplineFilter, FilterDesignError, bspline_bank
+from .identify import Identification, identify
 from .model import ModelDescription, Term
 from .modulating import ModulatingFunction
 from .presets import MODELS, make_estimator, model_description
@@ -28,11 +29,13 @@ __all__ = [
     "EstimatorConfig",
     "EstimatorInputError",
     "FilterDesignError",
+    "Identification",
     "ModelDescription",
     "ModulatingFunction",
     "RunResult",
     "Term",
     "bspline_bank",
+    "identify",
     "make_estimator",
     "model_description",
 ]

@@ -144,8 +144,9 @@ def _initial_nuisance(model, theta, y, u, taus, signs, dt):
         x0 = list(least_squares(fun0, x0, jac=jac0, method="lm").x)
 
     def segment(j, state, start_t, first, last):
-        """Arguments simulating segment ``j`` from ``state`` at ``start_t`` until the
-        next switch has been applied, and the slice of its own samples.
+        """Arguments to simulate segment ``j`` and the slice of its own samples.
+
+        From ``state`` at ``start_t`` until the next switch has been applied.
         """
         off = 0 if abs(first * dt - start_t) <= 1e-12 * max(1.0, start_t) else 1
         n_sim = off + (last - first) + (1 if last < n else 0)
@@ -218,7 +219,9 @@ def jacobian(model, theta, x0, eta, taus, signs, dt, u, n, *, t_start=0.0, time_
     return np.stack([np.interp(fine, tr.index, col) for col in tr.jac.T], axis=1)
 
 
-def _fit_once(model, theta0, x0, eta0, taus0, signs, y, u, dt, free_times, fix_theta, max_nfev=60):
+def _fit_once(
+    model, theta0, x0, eta0, taus0, signs, y, u, dt, free_times, fix_theta, max_nfev=60, window=None
+):
     """Joint fit from one start; returns ``(p, rss, jac)``."""
     nth, ns, n_k = len(theta0), model.n_state, len(taus0)
     n = len(y)
@@ -262,8 +265,9 @@ def _fit_once(model, theta0, x0, eta0, taus0, signs, y, u, dt, free_times, fix_t
     if free_times and n_k:
         edges = np.concatenate([[0.0], taus0, [(n - 1) * dt]])
         mids = 0.5 * (edges[1:] + edges[:-1])
-        lo[nth + ns + n_k :] = np.maximum(mids[:-1], taus0 - 0.5 * dt * 4)
-        hi[nth + ns + n_k :] = np.minimum(mids[1:], taus0 + 0.5 * dt * 4)
+        w = 2 * dt if window is None else window
+        lo[nth + ns + n_k :] = np.maximum(mids[:-1], taus0 - w)
+        hi[nth + ns + n_k :] = np.minimum(mids[1:], taus0 + w)
         lo[nth + ns + n_k :] = np.minimum(lo[nth + ns + n_k :], taus0 - 1e-9)
         hi[nth + ns + n_k :] = np.maximum(hi[nth + ns + n_k :], taus0 + 1e-9)
     q0 = p0[free]
@@ -293,6 +297,7 @@ def fit_segments(
     free_times: bool = True,
     spread: Sequence[float] = (1.0, 0.9, 1.1),
     fix_theta: bool = False,
+    time_window: float | None = None,
 ) -> SegmentFit:
     """Output-error fit of the whole record with the given switch instants.
 
@@ -303,10 +308,11 @@ def fit_segments(
         u: Input samples (held over each period), or None for a plant without input.
         switch_times: Switch instants [s] (absolute, as ``t``), increasing.
         theta0: Start value of the unknowns (sequence in ``model.theta`` order or dict).
-        free_times: Fit the instants too (each within two samples of its start value).
+        free_times: Fit the instants too (each within ``time_window`` of its start).
         spread: Starts ``theta0 * c`` for each ``c``: each gets a few iterations, the one
             with the smallest residual is fitted to convergence.
         fix_theta: Hold ``theta`` at ``theta0`` (fit the nuisances only).
+        time_window: How far a free instant may move [s] (default two samples).
 
     Returns:
         The fit.
@@ -356,6 +362,7 @@ def fit_segments(
             free_times,
             fix_theta,
             max_nfev=PROBE_ITERATIONS if len(starts) > 1 else 60,
+            window=time_window,
         )
         if best is None or fit[1] < best[1]:
             best = fit
@@ -373,6 +380,7 @@ def fit_segments(
             dt,
             free_times,
             fix_theta,
+            window=time_window,
         )
         if fit[1] <= best[1]:
             best = fit

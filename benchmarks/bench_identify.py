@@ -1,0 +1,164 @@
+"""Two-stage identification against the oracle, the naive fit and the Cramér-Rao bound.
+
+Per plant and sample rate (50 Hz and 1 kHz; the block 200 Hz and 1 kHz), over noise
+seeds at the seed paper's noise levels (:data:`bench_estimators.CASES`): the RMSE of the
+stage-1 (annihilation) estimate, the refined (stage-2) estimate, the oracle (told the
+true instants), the naive fit (no impulses), all relative to the truth; the CRLB for
+Gaussian noise of the same std; the refined/CRLB ratio; switch detection recall, false
+alarms (per true instant) and the median / 90th-percentile timing error in sample
+periods; the worst seed's excess of the refined error over stage 1's, in CRLB units; and
+the refined error on noise-free data. Runs on all cores.
+Run: ``python benchmarks/bench_identify.py [--seeds 20]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import multiprocessing
+import os
+import sys
+import time
+
+import gymnasium as gym
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(__file__))
+import bench_estimators as be
+
+import impulsive_gym.envs  # noqa: F401  (registers the ids)
+from impulsive_gym.estimators import identify
+from impulsive_gym.estimators.presets import DESIGN, design, model_description
+from impulsive_gym.estimators.refine import crlb, naive_fit, oracle_fit
+from impulsive_gym.estimators.segments import segment_model
+
+RATES = {
+    "thermostat": (0.02, 0.001),
+    "bouncing-ball": (0.02, 0.001),
+    "rocking-block": (0.005, 0.001),
+    "friction-pendulum": (0.02, 0.001),
+}
+
+
+def record(model: str, dt: float, seed: int):
+    """Noise-free ``(t, y, u, true instants)`` of a benchmark case at sample period dt."""
+    case = be.CASES[model]
+    env = gym.make(case.env_id, dt=dt, max_episode_steps=None)
+    u_max = getattr(env.unwrapped, "u_max", 1.0)
+    _, info = env.reset(seed=seed, options=case.options)
+    t, y, u = [0.0], [info["y_true"]], []
+    for k in range(round(case.duration / dt)):
+        if model == "thermostat":
+            a = 0
+        else:
+            a = np.array([0.0 if case.policy is None else case.policy(k * dt) / u_max])
+        _, _, terminated, _, info = env.step(a)
+        u.append(info["input"])
+        t.append(info["t"])
+        y.append(info["y_true"])
+        if terminated:
+            break
+    u.append(u[-1])
+    t = np.array(t)
+    times = np.array([e.t for e in env.unwrapped.events if 0 < e.t < t[-1]])
+    return t, np.array(y), np.array(u, dtype=float), times
+
+
+def match(true: np.ndarray, found: np.ndarray, tol: float):
+    """Greedy nearest matching within ``tol``: (hits, false alarms, timing errors)."""
+    used = np.zeros(len(found), bool)
+    errors = []
+    for tk in true:
+        if not len(found):
+            break
+        d = np.abs(found - tk)
+        d[used] = np.inf
+        j = int(np.argmin(d))
+        if d[j] < tol:
+            used[j] = True
+            errors.append(d[j])
+    return len(errors), int((~used).sum()), errors
+
+
+def one(task):
+    """One seed of one case."""
+    model, dt, seed = task
+    case = be.CASES[model]
+    t, y, u, true = record(model, dt, seed)
+    scale = case.level * np.max(np.abs(y))
+    std = scale if case.noise == "gaussian" else scale / math.sqrt(3)
+    rng = np.random.default_rng(seed)
+    noise = rng.normal(0, std, len(y)) if case.noise == "gaussian" else rng.uniform(
+        -scale, scale, len(y))
+    dwell = be.DWELL[model]
+    seg = segment_model(model)
+    name = case.name
+    truth = case.truth
+    res = identify(model, t, y + noise, u, dwell=dwell)
+    theta1 = [res.params_stage1[k] for k in seg.theta]
+    oracle = oracle_fit(seg, t, y + noise, u, true, theta1).theta[name]
+    naive = naive_fit(seg, t, y + noise, u, theta1).theta[name]
+    bound = crlb(seg, t, y, u, true, [truth], std)[name]
+    support = design(model_description(model).order, dt, dwell, *DESIGN[model]).filt.support
+    hits, false, errs = match(true, res.switch_times, 0.5 * support)
+    out = {
+        "stage1": res.params_stage1[name] / truth - 1,
+        "refined": res.params[name] / truth - 1,
+        "oracle": oracle / truth - 1,
+        "naive": naive / truth - 1,
+        "crlb": bound / truth,
+        "n_true": len(true),
+        "hits": hits,
+        "false": false,
+        "timing": [e / dt for e in errs],
+    }
+    if seed == 0:
+        clean = identify(model, t, y, u, dwell=dwell)
+        out["clean"] = clean.params[name] / truth - 1
+    return model, dt, out
+
+
+def main() -> None:
+    """Print the table."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, default=20)
+    parser.add_argument("--models", nargs="*", default=list(RATES))
+    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    args = parser.parse_args()
+    tasks = [(m, dt, s) for m in args.models for dt in RATES[m] for s in range(args.seeds)]
+    start = time.perf_counter()
+    with multiprocessing.Pool(args.workers) as pool:
+        results = pool.map(one, tasks, chunksize=1)
+    wall = time.perf_counter() - start
+    cols = ("stage1", "refined", "oracle", "naive")
+    print(
+        f"{'plant':18s} {'rate':>6s} {'noise':>13s} "
+        + " ".join(f"{c + ' %':>10s}" for c in cols)
+        + f" {'CRLB %':>8s} {'ref/CRLB':>8s} {'orc/CRLB':>8s} {'recall':>7s} {'false':>6s}"
+        f" {'t50 [dt]':>8s} {'t90 [dt]':>8s} {'worst':>6s} {'clean':>9s}"
+    )
+    for m in args.models:
+        for dt in RATES[m]:
+            rs = [r for mm, d, r in results if mm == m and d == dt]
+            rmse = {c: 100 * math.sqrt(np.mean([r[c] ** 2 for r in rs])) for c in cols}
+            bound = 100 * math.sqrt(np.mean([r["crlb"] ** 2 for r in rs]))
+            n_true = sum(r["n_true"] for r in rs)
+            recall = 100 * sum(r["hits"] for r in rs) / max(1, n_true)
+            false = 100 * sum(r["false"] for r in rs) / max(1, n_true)
+            timing = [e for r in rs for e in r["timing"]]
+            worst = max((abs(r["refined"]) - abs(r["stage1"])) / r["crlb"] for r in rs)
+            clean = next((r["clean"] for r in rs if "clean" in r), math.nan)
+            case = be.CASES[m]
+            label = f"{case.noise[:5]} {100 * case.level:g}%"
+            print(
+                f"{m:18s} {1 / dt:5.0f}H {label:>13s} "
+                + " ".join(f"{rmse[c]:10.3f}" for c in cols)
+                + f" {bound:8.3f} {rmse['refined'] / bound:8.2f} {rmse['oracle'] / bound:8.2f}"
+                f" {recall:6.1f}% {false:5.1f}% {np.median(timing):8.2f}"
+                f" {np.percentile(timing, 90):8.2f} {worst:6.2f} {clean:9.1e}"
+            )
+    print(f"({args.seeds} seeds, {wall:.0f} s wall on {args.workers} workers)")
+
+
+if __name__ == "__main__":
+    main()
