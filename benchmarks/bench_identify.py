@@ -88,8 +88,11 @@ def one(task):
     scale = case.level * np.max(np.abs(y))
     std = scale if case.noise == "gaussian" else scale / math.sqrt(3)
     rng = np.random.default_rng(seed)
-    noise = rng.normal(0, std, len(y)) if case.noise == "gaussian" else rng.uniform(
-        -scale, scale, len(y))
+    noise = (
+        rng.normal(0, std, len(y))
+        if case.noise == "gaussian"
+        else rng.uniform(-scale, scale, len(y))
+    )
     dwell = be.DWELL[model]
     seg = segment_model(model)
     name = case.name
@@ -124,8 +127,11 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=20)
     parser.add_argument("--models", nargs="*", default=list(RATES))
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    parser.add_argument("--rates", choices=("low", "high", "both"), default="both")
     args = parser.parse_args()
-    tasks = [(m, dt, s) for m in args.models for dt in RATES[m] for s in range(args.seeds)]
+    pick = {"low": slice(0, 1), "high": slice(1, 2), "both": slice(0, 2)}[args.rates]
+    rates = {m: RATES[m][pick] for m in RATES}
+    tasks = [(m, dt, s) for m in args.models for dt in rates[m] for s in range(args.seeds)]
     start = time.perf_counter()
     with multiprocessing.Pool(args.workers) as pool:
         results = pool.map(one, tasks, chunksize=1)
@@ -138,7 +144,7 @@ def main() -> None:
         f" {'t50 [dt]':>8s} {'t90 [dt]':>8s} {'worst':>6s} {'clean':>9s}"
     )
     for m in args.models:
-        for dt in RATES[m]:
+        for dt in rates[m]:
             rs = [r for mm, d, r in results if mm == m and d == dt]
             rmse = {c: 100 * math.sqrt(np.mean([r[c] ** 2 for r in rs])) for c in cols}
             bound = 100 * math.sqrt(np.mean([r["crlb"] ** 2 for r in rs]))

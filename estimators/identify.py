@@ -16,12 +16,20 @@ import math
 
 import numpy as np
 
+from .annihilation import Estimate
 from .presets import DEFAULT_DWELL, DESIGN, design, make_estimator, model_description
 from .refine import RefineError, SegmentFit, fit_segments
-from .segments import segment_model
-from .switching import DEFAULT_THRESHOLD, Detection, detect_switches, estimate_noise_std
+from .segments import segment_model, simulate
+from .switching import (
+    DEFAULT_THRESHOLD,
+    Detection,
+    detect_switches,
+    estimate_noise_std,
+    velocity_reversals,
+)
 
 MAX_ROUNDS = 3
+SPREAD = (1.0, 0.9, 1.1)  # the multi-start of the first round (later rounds start from it)
 
 
 @dataclasses.dataclass
@@ -38,6 +46,7 @@ class Identification:
         detection: The last detection.
         fit: The stage-2 fit (None for ``stage == 1``).
         rounds: Detection/fit rounds run.
+        stage1: The annihilation estimator's final estimate (its statistics).
     """
 
     params_stage1: dict[str, float]
@@ -49,6 +58,7 @@ class Identification:
     detection: Detection
     fit: SegmentFit | None
     rounds: int
+    stage1: Estimate | None = None
 
 
 def _report(name: str, values: dict[str, float]) -> dict[str, float]:
@@ -71,6 +81,7 @@ def identify(
     threshold: float = DEFAULT_THRESHOLD,
     alpha: float = 0.25,
     g: float = 9.81,
+    known: dict[str, float] | None = None,
 ) -> Identification:
     """Identify a plant from one record.
 
@@ -85,10 +96,19 @@ def identify(
         threshold: Detection threshold (in noise stds of the matched filter).
         alpha: Block only: slenderness angle [rad].
         g: Block only: gravity [m/s^2].
+        known: Unknowns to hold at given values (reported names, e.g. ``m``), in both
+            stages.
 
     Returns:
         The identification.
     """
+    box: dict = {}
+    result = _identify(name, t, y, u, dwell, stage, with_input, threshold, alpha, g, known, box)
+    result.stage1 = box["stage1"]
+    return result
+
+
+def _identify(name, t, y, u, dwell, stage, with_input, threshold, alpha, g, known, box):
     if stage not in (1, 2):
         raise ValueError(f"stage must be 1 or 2, actual value: {stage!r}")
     t = np.asarray(t, dtype=np.float64).reshape(-1)
@@ -98,21 +118,42 @@ def identify(
     model = model_description(name, with_input=with_input, alpha=alpha, g=g)
     if u is None:
         u = np.zeros_like(y)
-    est = make_estimator(name, dt, dwell=dwell, with_input=with_input, alpha=alpha, g=g)
+    est = make_estimator(
+        name, dt, dwell=dwell, with_input=with_input, alpha=alpha, g=g, known=known
+    )
     stage1 = est.run(t - t[0], y, u if model.uses_input else None, diagnostics=False).final
+    box["stage1"] = stage1
     coefs = dict(stage1.params)
+    held = dict(known or {})
+    if "m" in held:
+        held["m_inv"] = 1.0 / held.pop("m")
     if "m" in coefs:
         coefs["m_inv"] = 1.0 / coefs.pop("m")
+    coefs.update(held)
     filt = design(model.order, dt, dwell, *DESIGN[name]).filt
-    sigma = estimate_noise_std(y)
-    det = detect_switches(model, coefs, t, y, u, filt, noise_std=sigma, threshold=threshold)
+    ok = np.isfinite(y)
+    # Detection filters every sample: bridge any gaps (the fit leaves them out).
+    y_det = y if ok.all() else np.interp(np.arange(len(y)), np.flatnonzero(ok), y[ok])
+    sigma = estimate_noise_std(y_det)
+    det = detect_switches(model, coefs, t, y_det, u, filt, noise_std=sigma, threshold=threshold)
     if stage == 1:
         return Identification(
-            _report(name, coefs), _report(name, coefs), dict.fromkeys(coefs, math.nan),
-            det.times, sigma, sigma, det, None, 1,
+            _report(name, coefs),
+            _report(name, coefs),
+            dict.fromkeys(coefs, math.nan),
+            det.times,
+            sigma,
+            sigma,
+            det,
+            None,
+            1,
         )
     seg = segment_model(name, with_input=with_input, alpha=alpha, g=g)
-    free = seg.jump == "velocity"
+    if seg.jump == "level":
+        return _identify_reversals(
+            seg, t, y, y_det, u, coefs, det, sigma, dwell, threshold, name, sorted(held)
+        )
+    free = True
     theta0 = [coefs[k] for k in seg.theta]
     fit = None
     rounds = 0
@@ -121,25 +162,43 @@ def identify(
         rounds += 1
         inside = times[(times > t[0]) & (times < t[-1])]
         try:
-            fit = fit_segments(seg, t, y, u, inside, theta0, free_times=free,
-                               time_window=0.25 * filt.support)
+            fit = fit_segments(
+                seg,
+                t,
+                y,
+                u,
+                inside,
+                theta0,
+                free_times=free,
+                time_window=0.25 * filt.support,
+                spread=SPREAD if rounds == 1 else (1.0,),
+                fix_theta=sorted(held),
+            )
         except RefineError:
             break
         theta0 = [fit.theta[k] for k in seg.theta]
-        new = detect_switches(model, fit.theta, t, y, u, filt, noise_std=fit.noise_std,
-                              threshold=threshold)
+        new = detect_switches(
+            model, fit.theta, t, y_det, u, filt, noise_std=fit.noise_std, threshold=threshold
+        )
         same = len(new.times) == len(det.times) and np.all(
             np.abs(new.times - det.times) < 0.25 * filt.support
         )
         det = new
-        times = fit.switch_times if free else det.times
+        times = fit.switch_times
         if same:
             break
         times = det.times
     if fit is None:
         return Identification(
-            _report(name, coefs), _report(name, coefs), dict.fromkeys(coefs, math.nan),
-            det.times, sigma, sigma, det, None, rounds,
+            _report(name, coefs),
+            _report(name, coefs),
+            dict.fromkeys(coefs, math.nan),
+            det.times,
+            sigma,
+            sigma,
+            det,
+            None,
+            rounds,
         )
     return Identification(
         params_stage1=_report(name, coefs),
@@ -152,3 +211,91 @@ def identify(
         fit=fit,
         rounds=rounds,
     )
+
+
+def _identify_reversals(seg, t, y, y_det, u, coefs, det, sigma, dwell, threshold, name, fixed):
+    """Stage 2 for a model switching at the zeros of ``y'`` (the friction pendulum).
+
+    The instants start as the significant sign changes of a local slope
+    (:func:`~.switching.velocity_reversals`) and are then made consistent with the fit:
+    each round fits the record with the instants fixed and moves each instant by a
+    Newton step towards the zero of the fitted ``y'(tau^-)``, until they move by less
+    than 1e-6 sample (at most :data:`MAX_ROUNDS` + 2 rounds).
+    """
+    dt = (t[-1] - t[0]) / (len(t) - 1)
+    half = 0.25 * dwell
+    times = velocity_reversals(t, y_det, half, noise_std=sigma, threshold=threshold)
+    theta0 = [coefs[k] for k in seg.theta]
+    fit, rounds = None, 0
+    while rounds < MAX_ROUNDS + 2:
+        rounds += 1
+        inside = times[(times > t[0]) & (times < t[-1])]
+        try:
+            fit = fit_segments(
+                seg,
+                t,
+                y,
+                u,
+                inside,
+                theta0,
+                free_times=False,
+                spread=SPREAD if rounds == 1 else (1.0,),
+                fix_theta=fixed,
+            )
+        except RefineError:
+            break
+        theta0 = [fit.theta[k] for k in seg.theta]
+        new = _newton_reversals(seg, t, u, fit, inside)
+        moved = np.max(np.abs(new - inside)) if len(inside) else 0.0
+        times = new
+        if moved < 1e-6 * dt:
+            break
+    det = Detection(
+        times,
+        np.full(len(times), np.nan),
+        np.full(len(times), np.nan),
+        float(threshold),
+        sigma,
+        det.score,
+    )
+    if fit is None:
+        return Identification(
+            _report(name, coefs),
+            _report(name, coefs),
+            dict.fromkeys(coefs, math.nan),
+            times,
+            sigma,
+            sigma,
+            det,
+            None,
+            rounds,
+        )
+    return Identification(
+        _report(name, coefs),
+        _report(name, fit.theta),
+        dict(fit.stderr),
+        times,
+        fit.noise_std,
+        sigma,
+        det,
+        fit,
+        rounds,
+    )
+
+
+def _newton_reversals(seg, t, u, fit, taus):
+    """One Newton step ``tau - y'(tau^-) / y''(tau^-)`` per instant, on the fitted model."""
+    if not len(taus):
+        return taus
+    dt = (t[-1] - t[0]) / (len(t) - 1)
+    theta = [fit.theta[k] for k in seg.theta]
+    rel = np.asarray(taus) - t[0]
+    tr = simulate(seg, theta, fit.x0, fit.eta, rel, fit.signs, dt, u, len(t))
+    levels = [fit.x0[2], *fit.eta]
+    out = []
+    for k, (tau, (yk, vk, _)) in enumerate(zip(rel, tr.after_switch, strict=True)):
+        uk = float(u[min(len(u) - 1, math.floor(tau / dt + 1e-9))])
+        a = seg.acc(yk, vk, uk, theta, fit.signs[k])[0] + levels[k]
+        step = vk / a if a else 0.0
+        out.append(tau - float(np.clip(step, -5 * dt, 5 * dt)))
+    return np.array(out) + t[0]

@@ -78,7 +78,9 @@ def _check_record(t, y, u, model: SegmentModel):
     u = np.asarray(u, dtype=np.float64).reshape(-1)
     if len(u) != len(y):
         raise RefineError(f"u must have the length of y ({len(y)}), actual length: {len(u)}")
-    for name, arr in (("t", t), ("y", y), ("u", u)):
+    if np.count_nonzero(np.isfinite(y)) < 4:
+        raise RefineError("y must hold at least 4 finite samples")
+    for name, arr in (("t", t), ("u", u)):
         if not np.all(np.isfinite(arr)):
             i = int(np.argmax(~np.isfinite(arr)))
             raise RefineError(f"{name} must be finite, sample {i} is {arr[i]!r}")
@@ -100,6 +102,7 @@ def segment_signs(y: np.ndarray, taus_rel: np.ndarray, dt: float) -> np.ndarray:
     signs = np.empty(len(bounds) - 1)
     for k in range(len(signs)):
         seg = y[bounds[k] : bounds[k + 1]]
+        seg = seg[np.isfinite(seg)]
         if len(seg) and np.mean(seg) != 0:
             signs[k] = np.sign(np.mean(seg))
         else:
@@ -220,15 +223,16 @@ def jacobian(model, theta, x0, eta, taus, signs, dt, u, n, *, t_start=0.0, time_
 
 
 def _fit_once(
-    model, theta0, x0, eta0, taus0, signs, y, u, dt, free_times, fix_theta, max_nfev=60, window=None
+    model, theta0, x0, eta0, taus0, signs, y, u, dt, free_times, fixed, max_nfev=60, window=None
 ):
-    """Joint fit from one start; returns ``(p, rss, jac)``."""
+    """Joint fit from one start (``fixed``: a flag per unknown); ``(p, rss, jac, free)``."""
     nth, ns, n_k = len(theta0), model.n_state, len(taus0)
     n = len(y)
+    ok = np.isfinite(y)
+    n_ok = int(ok.sum())
     p0 = pack(theta0, x0, eta0, taus0 if free_times else ())
     free = np.ones(len(p0), bool)
-    if fix_theta:
-        free[:nth] = False
+    free[:nth] = ~np.asarray(fixed, bool)
 
     def full(q):
         p = p0.copy()
@@ -252,13 +256,13 @@ def _fit_once(
 
     def fun(q):
         try:
-            r = simulate(*args(q)).y - y
+            r = (simulate(*args(q)).y - y)[ok]
         except (ValueError, OverflowError):  # a trial step that blew the state up
-            return np.full(n, np.inf)
-        return r if np.all(np.isfinite(r)) else np.full(n, np.inf)
+            return np.full(n_ok, np.inf)
+        return r if np.all(np.isfinite(r)) else np.full(n_ok, np.inf)
 
     def jac(q):
-        return jacobian(*args(q), time_columns=free_times)[:, free]
+        return jacobian(*args(q), time_columns=free_times)[ok][:, free]
 
     lo = np.full(len(p0), -np.inf)
     hi = np.full(len(p0), np.inf)
@@ -296,7 +300,7 @@ def fit_segments(
     *,
     free_times: bool = True,
     spread: Sequence[float] = (1.0, 0.9, 1.1),
-    fix_theta: bool = False,
+    fix_theta: bool | Sequence[str] = False,
     time_window: float | None = None,
 ) -> SegmentFit:
     """Output-error fit of the whole record with the given switch instants.
@@ -311,7 +315,8 @@ def fit_segments(
         free_times: Fit the instants too (each within ``time_window`` of its start).
         spread: Starts ``theta0 * c`` for each ``c``: each gets a few iterations, the one
             with the smallest residual is fitted to convergence.
-        fix_theta: Hold ``theta`` at ``theta0`` (fit the nuisances only).
+        fix_theta: Hold ``theta`` at ``theta0``: all of it (True) or the named unknowns.
+            NaN samples of ``y`` are left out of the fit.
         time_window: How far a free instant may move [s] (default two samples).
 
     Returns:
@@ -343,8 +348,17 @@ def fit_segments(
         )
     signs = segment_signs(y, taus, dt) if model.signed else np.ones(len(taus) + 1)
     best = None
-    starts = [1.0] if fix_theta else list(spread)
-    x0, eta = _initial_nuisance(model, theta0, y, u, taus, signs, dt)
+    if fix_theta is True or fix_theta is False:
+        fixed = np.full(len(model.theta), bool(fix_theta))
+    else:
+        unknown = set(fix_theta) - set(model.theta)
+        if unknown:
+            raise RefineError(f"fix_theta names unknowns not in {model.theta}: {sorted(unknown)}")
+        fixed = np.array([name in fix_theta for name in model.theta])
+    starts = [1.0] if fixed.all() else list(spread)
+    ok = np.isfinite(y)
+    y_init = y if ok.all() else np.interp(np.arange(len(y)), np.flatnonzero(ok), y[ok])
+    x0, eta = _initial_nuisance(model, theta0, y_init, u, taus, signs, dt)
     nth, ns, n_k = len(theta0), model.n_state, len(taus)
     # Every start gets a few iterations; the one with the smallest residual is then
     # fitted to convergence (and kept only if it did not get worse).
@@ -360,7 +374,7 @@ def fit_segments(
             u,
             dt,
             free_times,
-            fix_theta,
+            fixed,
             max_nfev=PROBE_ITERATIONS if len(starts) > 1 else 60,
             window=time_window,
         )
@@ -379,23 +393,21 @@ def fit_segments(
             u,
             dt,
             free_times,
-            fix_theta,
+            fixed,
             window=time_window,
         )
         if fit[1] <= best[1]:
             best = fit
     p, rss, J, free = best
-    dof = max(1, len(y) - int(free.sum()))
+    dof = max(1, int(ok.sum()) - int(free.sum()))
     noise = math.sqrt(rss / dof)
     stderr = dict.fromkeys(model.theta, math.nan)
-    if not fix_theta:
-        try:
-            cov = np.linalg.pinv(J.T @ J) * noise**2
-            stderr = {
-                name: float(math.sqrt(max(cov[i, i], 0.0))) for i, name in enumerate(model.theta)
-            }
-        except np.linalg.LinAlgError:
-            pass
+    try:
+        cov = np.linalg.pinv(J.T @ J) * noise**2
+        for i, name in enumerate(np.asarray(model.theta)[~fixed]):
+            stderr[str(name)] = float(math.sqrt(max(cov[i, i], 0.0)))
+    except np.linalg.LinAlgError:
+        pass
     taus_fit = p[nth + ns + n_k :] if free_times else taus
     tr = simulate(
         model,
@@ -428,7 +440,8 @@ def oracle_fit(model, t, y, u, true_switch_times, theta0, **kwargs) -> SegmentFi
 
 
 def naive_fit(model, t, y, u, theta0, **kwargs) -> SegmentFit:
-    """The same output-error fit ignoring the impulses: one smooth segment."""
+    """The same output-error fit ignoring the impulses: one smooth segment, one start."""
+    kwargs.setdefault("spread", (1.0,))
     return fit_segments(model, t, y, u, [], theta0, free_times=False, **kwargs)
 
 

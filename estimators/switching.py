@@ -13,10 +13,13 @@ wherever a switch lies in the window (eq. 14 with ``alpha = 1``). A matched filt
 is symmetric); its noise std follows from the noise std of ``y`` and the composite
 kernel (the residual's linear response to one sample of ``y``, correlated with ``h``).
 A switch is declared where ``|m| / std(m)`` exceeds the threshold and is the largest
-within one support; the instant is timed to sub-sample precision by a parabola through
-the three samples around the peak. Windows reaching before the first sample are left
-out, and near the ends the matched filter uses the part of ``h`` inside the record, so
-switches close to either end are still seen.
+within half a support (the kernel's autocorrelation has no side lobes, so two switches
+half a support apart are still told apart); the instant is timed to sub-sample
+precision by a parabola through the three samples around the peak. Windows reaching
+before the first sample are left out, and near the ends the matched filter uses the
+part of ``h`` inside the record, so switches close to either end are still seen.
+:class:`OnlineSwitchDetector` gives the same instants on a stream, each as soon as its
+window has passed.
 
 Because ``alpha = 1`` has no zeros, there is no blind spot: the seed's ``zeta(t) =
 alpha_1(t_k) / alpha_2(t_k)`` is undefined wherever ``alpha(t_k) = 0``; this detector
@@ -125,57 +128,202 @@ def detect_switches(
     n = len(y)
     dt = (t[-1] - t[0]) / (n - 1)
     sigma = estimate_noise_std(y) if noise_std is None else float(noise_std)
-    L = round(filt.support / dt)
-    if n < 2 * L + 3:
+    det = OnlineSwitchDetector(model, coefs, dt, filt, sigma, threshold=threshold, y_scale=y)
+    if n < 2 * det.L + 3:
         raise ValueError(
-            f"the record ({n} samples) must be longer than two filter supports ({2 * L})"
+            f"the record ({n} samples) must be longer than two filter supports ({2 * det.L})"
         )
     r = residual(model, coefs, y, u, dt, filt)
-    r[:L] = 0.0  # windows reaching before the first sample
-    # The residual's linear response to one sample of y, by a finite difference.
-    i0 = n // 2 - L // 2
-    eps = 1e-6 * max(1.0, float(np.max(np.abs(y))))
-    yp = y.copy()
-    yp[i0] += eps
-    K = (residual(model, coefs, yp, u, dt, filt)[i0 : i0 + L + 1] - residual(
-        model, coefs, y, u, dt, filt)[i0 : i0 + L + 1]) / eps
-    H = filt.kernel(np.arange(L + 1) * dt, 0)
-    C = np.correlate(np.concatenate([np.zeros(L), K, np.zeros(L)]), H, "valid")
-    c_norm = float(np.sqrt(np.dot(C, C)))
-    e_full = float(np.dot(H, H))
-    # m_j = sum_i r_i H_{i-j}; the valid part of the template for each j.
-    rp = np.concatenate([r, np.zeros(L)])
-    m = np.correlate(rp, H, "valid")[:n]
-    valid = np.concatenate([np.zeros(L), np.ones(n), np.zeros(L)])
-    valid[L : 2 * L] = 0.0
-    energy = np.correlate(valid, H * H, "valid")[L : L + n]
-    energy = np.maximum(energy, 1e-300)
-    std = sigma * c_norm * np.sqrt(energy / e_full)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        z = np.where(std > 0, m / std, 0.0)
-    # Positions whose template lies (almost) wholly outside the record say nothing.
-    z[energy < 1e-9 * e_full] = 0.0
-    times, weights, scores = _peaks(z, m / energy, L, threshold, dt)
-    return Detection(times + t[0], weights, scores, float(threshold), sigma, z)
+    z, b = det.scores(r, 0, 0, n - 1, n)
+    times, weights, scores = _peaks(z, b, det.w, threshold, dt, 0, n - 1)
+    return Detection(times + t[0], weights, scores, float(threshold), det.sigma, z)
 
 
-def _peaks(z: np.ndarray, b: np.ndarray, w: int, threshold: float, dt: float):
-    """Local maxima of ``|z|`` above ``threshold``, the largest within ``w`` samples."""
+class OnlineSwitchDetector:
+    """The detector of :func:`detect_switches` on a stream of samples.
+
+    An instant is reported as soon as its window has passed: once the samples up to
+    ``t_k + (1.5 S)`` (one support ``S`` for the matched filter, half a support for the
+    comparison with the neighbouring scores) are in. The scores are those of the batch
+    detector (the residual is recomputed over a buffer that starts one support before
+    the first undecided position, which the FIR kernels make exact); :meth:`finish`
+    decides the positions near the end of the record as the batch detector does.
+
+    Args:
+        model: The class-(8) model.
+        coefs: Values of its unknowns.
+        dt: Sample period [s].
+        filt: The kernel.
+        noise_std: Noise std of ``y`` (> 0; a floor of 1e-9 of ``y_scale`` applies).
+        threshold: Detection threshold on ``|m| / std(m)``.
+        y_scale: Signal scale for the noise floor (a number or samples; default 1).
+    """
+
+    def __init__(
+        self, model, coefs, dt, filt, noise_std, *, threshold=DEFAULT_THRESHOLD, y_scale=1.0
+    ):
+        self.model, self.coefs, self.dt, self.filt = model, dict(coefs), float(dt), filt
+        self.threshold = float(threshold)
+        scale = float(np.max(np.abs(np.asarray(y_scale, dtype=np.float64))))
+        # Noise-free records: a floor keeps the scores finite (rounding stays far below).
+        self.sigma = max(float(noise_std), 1e-9 * scale)
+        L = self.L = round(filt.support / dt)
+        self.w = max(1, L // 2)
+        # The residual's linear response to one sample of y (g linearised near y = 0).
+        zero = np.full(2 * L + 2, 1e-3)  # off 0, where the block's sgn(theta) jumps
+        probe = zero.copy()
+        probe[1] += 1e-6
+        K = (
+            residual(model, coefs, probe, zero, dt, filt)
+            - residual(model, coefs, zero, zero, dt, filt)
+        )[1 : L + 2] / 1e-6
+        self.H = filt.kernel(np.arange(L + 1) * dt, 0)
+        C = np.correlate(np.concatenate([np.zeros(L), K, np.zeros(L)]), self.H, "valid")
+        self.c_norm = float(np.sqrt(np.dot(C, C)))
+        self.h2 = np.concatenate([[0.0], np.cumsum(self.H**2)])  # partial template energies
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget every sample."""
+        self.y: list[float] = []
+        self.u: list[float] = []
+        self.next_j = 0
+
+    def scores(self, r, b, j_lo, j_hi, n):
+        """``z_j`` and the impulse weight for ``j`` in ``[j_lo, j_hi]`` (record indices).
+
+        ``r`` is the residual from record index ``b`` on; the record has ``n`` samples.
+        """
+        L, H = self.L, self.H
+        j = np.arange(j_lo, j_hi + 1)
+        seg = r[j_lo - b : min(n, j_hi + L + 1) - b].copy()
+        seg[: max(0, L - j_lo)] = 0.0  # windows reaching before the first sample
+        seg = np.concatenate([seg, np.zeros(j_hi + L + 1 - j_lo - len(seg))])
+        m = np.correlate(seg, H, "valid")
+        # Template energy inside [L, n - 1] for each j: H_l with L <= j + l <= n - 1.
+        lo = np.clip(L - j, 0, L + 1)
+        hi = np.clip(n - j, 0, L + 1)
+        energy = np.maximum(self.h2[hi] - self.h2[np.minimum(lo, hi)], 0.0)
+        e_full = self.h2[-1]
+        std = self.sigma * self.c_norm * np.sqrt(energy / e_full)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            z = np.where(energy > 1e-9 * e_full, m / std, 0.0)
+            weight = np.where(energy > 0, m / energy, 0.0)
+        return z, weight
+
+    def _decide(self, j_lo, j_hi, n):
+        """Detections at positions ``[j_lo, j_hi]`` of a record of ``n`` samples so far."""
+        L, w = self.L, self.w
+        b = max(0, j_lo - w - L)  # the residual is exact from b + L on (b = 0: the start)
+        c_lo, c_hi = max(0, j_lo - w), min(n - 1, j_hi + w)
+        y = np.asarray(self.y[b : min(n, c_hi + L + 1)])
+        u = np.asarray(self.u[b : min(n, c_hi + L + 1)])
+        r = residual(self.model, self.coefs, y, u, self.dt, self.filt)
+        z, weight = self.scores(r, b, c_lo, c_hi, n)
+        times, weights, scores = _peaks(
+            z, weight, w, self.threshold, self.dt, c_lo, n - 1, keep=(j_lo, j_hi)
+        )
+        self.next_j = j_hi + 1
+        return times, weights, scores
+
+    def update(self, y, u=None) -> np.ndarray:
+        """Add samples; return the instants [s, from the first sample] decided by them."""
+        y = np.atleast_1d(np.asarray(y, dtype=np.float64))
+        u = np.zeros_like(y) if u is None else np.atleast_1d(np.asarray(u, dtype=np.float64))
+        self.y.extend(y.tolist())
+        self.u.extend(u.tolist())
+        n = len(self.y)
+        last = n - 1 - self.L - self.w  # positions whose scores and neighbours are known
+        if last - self.next_j + 1 < self.w:  # decide in blocks of half a support
+            return np.array([])
+        return self._decide(self.next_j, last, n)[0]
+
+    def finish(self) -> np.ndarray:
+        """Decide the positions left at the end of the record (truncated templates)."""
+        n = len(self.y)
+        if self.next_j > n - 1:
+            return np.array([])
+        return self._decide(self.next_j, n - 1, n)[0]
+
+
+def _peaks(z, b, w, threshold, dt, offset, last, keep=None):
+    """Local maxima of ``|z|`` above ``threshold``, the largest within ``w`` samples.
+
+    ``z[i]`` is the score at record position ``offset + i``; ``last`` is the record's
+    last position; only positions in ``keep`` (default: all) are returned.
+    """
     a = np.abs(z)
     n = len(a)
+    k_lo, k_hi = (offset, offset + n - 1) if keep is None else keep
     cand = np.flatnonzero(a > threshold)
     times, weights, scores = [], [], []
-    for j in cand:
-        lo, hi = max(0, j - w), min(n, j + w + 1)
-        if int(lo + np.argmax(a[lo:hi])) != j:
+    for i in cand:
+        j = offset + i
+        if not k_lo <= j <= k_hi:
+            continue
+        lo, hi = max(0, i - w), min(n, i + w + 1)
+        if int(lo + np.argmax(a[lo:hi])) != i:
             continue
         delta = 0.0
-        if 0 < j < n - 1:
-            zm, z0, zp = a[j - 1], a[j], a[j + 1]
+        if 0 < i < n - 1 and 0 < j < last:
+            zm, z0, zp = a[i - 1], a[i], a[i + 1]
             den = zm - 2 * z0 + zp
             if den < 0:
                 delta = float(np.clip(0.5 * (zm - zp) / den, -0.5, 0.5))
         times.append((j + delta) * dt)
-        weights.append(float(b[j]))
-        scores.append(float(a[j]))
+        weights.append(float(b[i]))
+        scores.append(float(a[i]))
     return np.array(times), np.array(weights), np.array(scores)
+
+
+def velocity_reversals(
+    t: np.ndarray,
+    y: np.ndarray,
+    half_window: float,
+    *,
+    noise_std: float | None = None,
+    threshold: float = DEFAULT_THRESHOLD,
+) -> np.ndarray:
+    """Instants where ``y'`` changes sign significantly (the pendulum's friction switches).
+
+    A friction jump only bends ``y''``; at the seed's noise levels no window shorter
+    than the dwell time sees it (measured: ``|m| / std(m)`` of 0.2-3 at the true
+    instants). Its instants are, by the model (eq. 36), the zeros of ``y'``: the slope
+    of a local quadratic over ``+-half_window`` (std ``sigma / sqrt(sum s^2)``) is
+    followed, and a reversal declared where it goes from beyond ``threshold`` stds on
+    one side to beyond it on the other; the instant is the slope's zero crossing
+    (linear interpolation), the middle one if noise makes it cross several times.
+
+    Args:
+        t: Sample times [s], uniform.
+        y: Measured output.
+        half_window: Half-width of the local fit [s].
+        noise_std: Noise std of ``y``; default: estimated from ``y``.
+        threshold: Significance of the slope on each side, in stds.
+
+    Returns:
+        The instants [s].
+    """
+    t = np.asarray(t, dtype=np.float64).reshape(-1)
+    y = np.asarray(y, dtype=np.float64).reshape(-1)
+    dt = (t[-1] - t[0]) / (len(t) - 1)
+    sigma = estimate_noise_std(y) if noise_std is None else float(noise_std)
+    L = max(2, round(half_window / dt))
+    if len(y) < 2 * L + 1:
+        return np.array([])
+    s = np.arange(-L, L + 1) * dt
+    k = s / np.dot(s, s)
+    v = np.correlate(y, k, "valid")  # slope at samples L .. n - L - 1
+    level = threshold * sigma * math.sqrt(1.0 / np.dot(s, s))
+    state = np.where(v > level, 1, np.where(v < -level, -1, 0))
+    times = []
+    last_sign, last_idx = 0, -1
+    for i in np.flatnonzero(state):
+        if last_sign and state[i] != last_sign:
+            seg = v[last_idx : i + 1]
+            cross = np.flatnonzero(np.sign(seg[1:]) != np.sign(seg[:-1]))
+            j = last_idx + int(cross[len(cross) // 2])
+            frac = v[j] / (v[j] - v[j + 1]) if v[j] != v[j + 1] else 0.5
+            times.append(t[0] + (j + L + frac) * dt)
+        last_sign, last_idx = state[i], i
+    return np.array(times)

@@ -10,7 +10,14 @@ from pathlib import Path
 import click
 import numpy as np
 
-from impulsive_gym.estimators import MODELS, EstimatorInputError, FilterDesignError, make_estimator
+from impulsive_gym.estimators import (
+    MODELS,
+    EstimatorInputError,
+    FilterDesignError,
+    identify,
+    make_estimator,
+)
+from impulsive_gym.estimators.refine import RefineError
 
 MODEL_CONSTANTS = {"rocking-block": ("alpha", "g")}  # known constants of a model, by name
 
@@ -109,15 +116,30 @@ def _parse_known(pairs: tuple[str, ...]) -> dict[str, float]:
     help="Hold an unknown at a value (repeatable); for rocking-block also the "
     "constants alpha [rad] and g [m/s^2].",
 )
-def estimate(model: str, file: Path, dwell: float | None, known: tuple[str, ...]) -> None:
+@click.option(
+    "--stage",
+    type=click.IntRange(1, 2),
+    default=2,
+    show_default=True,
+    help="1: the annihilation estimate only; 2: refined by detecting the switches and "
+    "fitting the smooth segments.",
+)
+def estimate(
+    model: str, file: Path, dwell: float | None, known: tuple[str, ...], stage: int
+) -> None:
     """Estimate MODEL's parameters from FILE, a CSV with columns t, y and optionally u.
 
-    Prints JSON: {"model", "params", "n_samples", "dt", "identifiable", "rel_stderr",
-    "n_missing"}. The switching instants need not be known. For bouncing-ball a
-    non-zero input column u makes the mass m identifiable and is then used.
+    Prints JSON: {"model", "stage", "params", "params_stage1", "switch_times",
+    "noise_std", "n_samples", "dt", "identifiable", "rel_stderr", "n_missing"}.
+    "params" is the refined estimate (stage 2) or the annihilation estimate
+    (--stage 1); "switch_times" [s, on FILE's time axis] are the detected instants and
+    "noise_std" the noise level estimated from the data (the fit's residual std at
+    stage 2). The switching instants need not be known. For bouncing-ball a non-zero
+    input column u makes the mass m identifiable and is then used.
     """
     t, y, u = read_samples(file)
     dt = _uniform_dt(t)
+    t_first = float(t[0])
     # The modulating functions refer to the start of the record; t is uniform (checked),
     # so the exact grid replaces it (absolute timestamps lose digits when re-based).
     t = np.arange(len(t)) * dt
@@ -141,22 +163,63 @@ def estimate(model: str, file: Path, dwell: float | None, known: tuple[str, ...]
         )
     if est.model.uses_input and u is None:
         _fail(f"model {model!r} needs an input column u")
+    if u is not None:  # the plant held its input: so does the fit, over missing cells
+        u = _hold(u)
     try:
-        result = est.run(t, y, u if est.model.uses_input else None, every=len(t))
-    except EstimatorInputError as exc:
+        result = identify(
+            model,
+            t,
+            y,
+            u if est.model.uses_input else None,
+            dwell=dwell,
+            stage=stage,
+            with_input=with_input,
+            known=values or None,
+            **constants,
+        )
+    except (EstimatorInputError, RefineError) as exc:
         _fail(str(exc))
-    final = result.final
+    final = result.stage1
+    if stage == 2 and result.fit is not None:
+        rel = {
+            k: result.stderr.get(k if k != "m" else "m_inv", math.nan) / abs(v) if v else math.nan
+            for k, v in result.params.items()
+        }
+        if "m" in result.params:  # d(1/m_inv) / m_inv: the same relative error
+            rel["m"] = result.stderr.get("m_inv", math.nan) * abs(result.params["m"])
+        rel = {k: v for k, v in rel.items() if k in final.params}
+    else:
+        rel = final.rel_stderr
+    params = {k: v for k, v in result.params.items() if k in final.params}
     click.echo(
         json.dumps(
             {
                 "model": model,
-                "params": {k: _finite_or_none(v) for k, v in final.params.items()},
+                "stage": stage,
+                "params": {k: _finite_or_none(v) for k, v in params.items()},
+                "params_stage1": {k: _finite_or_none(v) for k, v in final.params.items()},
+                "switch_times": [t_first + float(v) for v in result.switch_times],
+                "noise_std": _finite_or_none(result.noise_std),
                 "n_samples": len(t),
                 "dt": dt,
                 "identifiable": final.identifiable,
-                "rel_stderr": {k: _finite_or_none(v) for k, v in final.rel_stderr.items()},
+                "rel_stderr": {k: _finite_or_none(v) for k, v in rel.items()},
                 "n_missing": final.n_missing,
             },
             indent=2,
         )
     )
+
+
+def _hold(u: np.ndarray) -> np.ndarray:
+    """Replace NaN cells by the previous finite value (the first finite one at the start)."""
+    u = u.copy()
+    ok = np.isfinite(u)
+    if not ok.any():
+        return np.zeros_like(u)
+    idx = np.where(ok, np.arange(len(u)), 0)
+    np.maximum.accumulate(idx, out=idx)
+    u = u[idx]
+    first = int(np.argmax(ok))
+    u[:first] = u[first]
+    return u

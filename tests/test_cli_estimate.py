@@ -9,7 +9,19 @@ from click.testing import CliRunner
 
 from impulsive_gym.scripts.main import cli
 
-KEYS = {"model", "params", "n_samples", "dt", "identifiable", "rel_stderr", "n_missing"}
+KEYS = {
+    "model",
+    "stage",
+    "params",
+    "params_stage1",
+    "switch_times",
+    "noise_std",
+    "n_samples",
+    "dt",
+    "identifiable",
+    "rel_stderr",
+    "n_missing",
+}
 
 
 def invoke(*args):
