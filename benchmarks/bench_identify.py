@@ -1,14 +1,17 @@
 """Two-stage identification against the oracle, the naive fit and the Cramér-Rao bound.
 
 Per plant and sample rate (50 Hz and 1 kHz; the block 200 Hz and 1 kHz), over noise
-seeds at the seed paper's noise levels (:data:`bench_estimators.CASES`): the RMSE of the
-stage-1 (annihilation) estimate, the refined (stage-2) estimate, the oracle (told the
-true instants), the naive fit (no impulses), all relative to the truth; the CRLB for
-Gaussian noise of the same std; the refined/CRLB ratio; switch detection recall, false
-alarms (per true instant) and the median / 90th-percentile timing error in sample
-periods; the worst seed's excess of the refined error over stage 1's, in CRLB units; and
-the refined error on noise-free data. Runs on all cores.
-Run: ``python benchmarks/bench_identify.py [--seeds 20]``.
+seeds at the seed paper's noise levels (:data:`bench_estimators.CASES`), relative to the
+truth: the RMSE of the stage-1 (annihilation) estimate, of the refined (stage-2)
+estimate, of the oracle (told the true instants) and of the naive fit (no impulses);
+the CRLB for Gaussian noise of the same std with the instants known, and the
+refined/CRLB and oracle/CRLB ratios; the CRLB with the instants unknown too (CRLB_t,
+the bound for an estimator that times the switches itself) and refined/CRLB_t; switch
+detection recall, false alarms (per true instant), median and 90th-percentile timing
+error in sample periods; the worst seed's excess of the refined error over stage 1's,
+in CRLB units; the refined error on noise-free data. Runs on all cores.
+
+Run: ``python benchmarks/bench_identify.py [--seeds 20] [--rates low|high|both]``.
 """
 
 from __future__ import annotations
@@ -102,6 +105,7 @@ def one(task):
     oracle = oracle_fit(seg, t, y + noise, u, true, theta1).theta[name]
     naive = naive_fit(seg, t, y + noise, u, theta1).theta[name]
     bound = crlb(seg, t, y, u, true, [truth], std)[name]
+    bound_t = crlb(seg, t, y, u, true, [truth], std, free_times=True)[name]
     support = design(model_description(model).order, dt, dwell, *DESIGN[model]).filt.support
     hits, false, errs = match(true, res.switch_times, 0.5 * support)
     out = {
@@ -110,6 +114,7 @@ def one(task):
         "oracle": oracle / truth - 1,
         "naive": naive / truth - 1,
         "crlb": bound / truth,
+        "crlb_t": bound_t / truth,
         "n_true": len(true),
         "hits": hits,
         "false": false,
@@ -140,7 +145,8 @@ def main() -> None:
     print(
         f"{'plant':18s} {'rate':>6s} {'noise':>13s} "
         + " ".join(f"{c + ' %':>10s}" for c in cols)
-        + f" {'CRLB %':>8s} {'ref/CRLB':>8s} {'orc/CRLB':>8s} {'recall':>7s} {'false':>6s}"
+        + f" {'CRLB %':>8s} {'ref/CRLB':>8s} {'orc/CRLB':>8s} {'CRLB_t %':>8s} {'ref/CRLB_t':>10s}"
+        f" {'recall':>7s} {'false':>6s}"
         f" {'t50 [dt]':>8s} {'t90 [dt]':>8s} {'worst':>6s} {'clean':>9s}"
     )
     for m in args.models:
@@ -148,6 +154,7 @@ def main() -> None:
             rs = [r for mm, d, r in results if mm == m and d == dt]
             rmse = {c: 100 * math.sqrt(np.mean([r[c] ** 2 for r in rs])) for c in cols}
             bound = 100 * math.sqrt(np.mean([r["crlb"] ** 2 for r in rs]))
+            bound_t = 100 * math.sqrt(np.mean([r["crlb_t"] ** 2 for r in rs]))
             n_true = sum(r["n_true"] for r in rs)
             recall = 100 * sum(r["hits"] for r in rs) / max(1, n_true)
             false = 100 * sum(r["false"] for r in rs) / max(1, n_true)
@@ -160,6 +167,7 @@ def main() -> None:
                 f"{m:18s} {1 / dt:5.0f}H {label:>13s} "
                 + " ".join(f"{rmse[c]:10.3f}" for c in cols)
                 + f" {bound:8.3f} {rmse['refined'] / bound:8.2f} {rmse['oracle'] / bound:8.2f}"
+                f" {bound_t:8.3f} {rmse['refined'] / bound_t:10.2f}"
                 f" {recall:6.1f}% {false:5.1f}% {np.median(timing):8.2f}"
                 f" {np.percentile(timing, 90):8.2f} {worst:6.2f} {clean:9.1e}"
             )

@@ -29,6 +29,8 @@ from .switching import (
 )
 
 MAX_ROUNDS = 3
+NEWTON_STEPS = 1  # per round, on the reversal instants of a fitted trajectory
+POLISH_WINDOW = 0.05  # how far the final fit may move a reversal, in half-windows
 SPREAD = (1.0, 0.9, 1.1)  # the multi-start of the first round (later rounds start from it)
 
 
@@ -218,9 +220,11 @@ def _identify_reversals(seg, t, y, y_det, u, coefs, det, sigma, dwell, threshold
 
     The instants start as the significant sign changes of a local slope
     (:func:`~.switching.velocity_reversals`) and are then made consistent with the fit:
-    each round fits the record with the instants fixed and moves each instant by a
-    Newton step towards the zero of the fitted ``y'(tau^-)``, until they move by less
-    than 1e-6 sample (at most :data:`MAX_ROUNDS` + 2 rounds).
+    each round fits the record with the instants fixed, moves each instant by a
+    Newton step towards the zero of the fitted ``y'(tau^-)`` and adds the fitted
+    output's other extrema, until they move by less than 1e-3 sample (at most
+    :data:`MAX_ROUNDS` + 2 rounds). A last fit frees the instants within
+    :data:`POLISH_WINDOW` half-windows of these values.
     """
     dt = (t[-1] - t[0]) / (len(t) - 1)
     half = 0.25 * dwell
@@ -245,11 +249,39 @@ def _identify_reversals(seg, t, y, y_det, u, coefs, det, sigma, dwell, threshold
         except RefineError:
             break
         theta0 = [fit.theta[k] for k in seg.theta]
-        new = _newton_reversals(seg, t, u, fit, inside)
+        new = inside
+        for _ in range(NEWTON_STEPS):  # the fit's trajectory up to each instant is fixed
+            new = _newton_reversals(seg, t, u, fit, new, 0.25 * half)
         moved = np.max(np.abs(new - inside)) if len(inside) else 0.0
-        times = new
-        if moved < 1e-6 * dt:
+        # The fitted swing may reverse where no significant slope change was seen (near
+        # the ends of the record): its extrema join the instants.
+        extra = [
+            tau
+            for tau in _extrema(t, fit.y_fit)
+            if (not len(new) or np.min(np.abs(new - tau)) > 0.5 * half)
+            and t[0] + 0.1 * half < tau < t[-1] - 0.1 * half
+        ]
+        times = np.sort(np.concatenate([new, extra]))
+        if moved < 1e-3 * dt and not extra:
             break
+    if fit is not None:  # polish: the instants free near their consistent values
+        inside = times[(times > t[0]) & (times < t[-1])]
+        try:
+            fit = fit_segments(
+                seg,
+                t,
+                y,
+                u,
+                inside,
+                theta0,
+                free_times=True,
+                time_window=POLISH_WINDOW * half,
+                spread=(1.0,),
+                fix_theta=fixed,
+            )
+            times = fit.switch_times
+        except RefineError:
+            pass
     det = Detection(
         times,
         np.full(len(times), np.nan),
@@ -283,8 +315,8 @@ def _identify_reversals(seg, t, y, y_det, u, coefs, det, sigma, dwell, threshold
     )
 
 
-def _newton_reversals(seg, t, u, fit, taus):
-    """One Newton step ``tau - y'(tau^-) / y''(tau^-)`` per instant, on the fitted model."""
+def _newton_reversals(seg, t, u, fit, taus, limit):
+    """One Newton step ``tau - y'(tau^-) / y''(tau^-)`` per instant (at most ``limit`` [s])."""
     if not len(taus):
         return taus
     dt = (t[-1] - t[0]) / (len(t) - 1)
@@ -297,5 +329,12 @@ def _newton_reversals(seg, t, u, fit, taus):
         uk = float(u[min(len(u) - 1, math.floor(tau / dt + 1e-9))])
         a = seg.acc(yk, vk, uk, theta, fit.signs[k])[0] + levels[k]
         step = vk / a if a else 0.0
-        out.append(tau - float(np.clip(step, -5 * dt, 5 * dt)))
+        out.append(tau - float(np.clip(step, -limit, limit)))
     return np.array(out) + t[0]
+
+
+def _extrema(t: np.ndarray, y_fit: np.ndarray) -> list[float]:
+    """Local extrema of a noise-free fitted output [s]."""
+    d = np.diff(y_fit)
+    idx = np.flatnonzero(np.sign(d[1:]) * np.sign(d[:-1]) < 0) + 1
+    return [float(t[j]) for j in idx]

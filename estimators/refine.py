@@ -453,6 +453,8 @@ def crlb(
     switch_times: Sequence[float],
     theta: Sequence[float] | dict,
     noise_std: float,
+    *,
+    free_times: bool = False,
 ) -> dict[str, float]:
     """Cramér-Rao bound on the std of each unknown, for white Gaussian noise.
 
@@ -469,6 +471,8 @@ def crlb(
         switch_times: The true instants [s].
         theta: The true unknowns.
         noise_std: Noise std, in the units of ``y``, > 0.
+        free_times: Count the instants as unknowns too (the bound for an estimator
+            that must time the switches itself; by default they are known).
 
     Returns:
         ``{name: bound on the std}``.
@@ -479,7 +483,19 @@ def crlb(
     t_arr, y_arr, u_arr, dt = _check_record(t, y_clean, u, model)
     th = [fit.theta[name] for name in model.theta] if isinstance(theta, dict) else list(theta)
     taus = fit.switch_times - t_arr[0]
-    tr = simulate(model, th, fit.x0, fit.eta, taus, fit.signs, dt, u_arr, len(y_arr), jac=True)
+    tr = simulate(
+        model,
+        th,
+        fit.x0,
+        fit.eta,
+        taus,
+        fit.signs,
+        dt,
+        u_arr,
+        len(y_arr),
+        jac=True,
+        time_columns=free_times,
+    )
     info = tr.jac.T @ tr.jac / noise_std**2
     cov = np.linalg.pinv(info)
     return {name: float(math.sqrt(cov[i, i])) for i, name in enumerate(model.theta)}

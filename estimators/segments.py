@@ -222,7 +222,7 @@ def simulate(
     for i in range(1, n):
         t1 = targets[i - 1] * dt
         ui = u_at(tcur, 1e-9)
-        while k < n_k and taus[k] <= t1:
+        while k < n_k and taus[k] <= t1 + 1e-9 * dt:  # (as _segment_bounds rounds)
             h = taus[k] - tcur
             if h > 0:
                 step(h)

@@ -143,8 +143,9 @@ class OnlineSwitchDetector:
     """The detector of :func:`detect_switches` on a stream of samples.
 
     An instant is reported as soon as its window has passed: once the samples up to
-    ``t_k + (1.5 S)`` (one support ``S`` for the matched filter, half a support for the
-    comparison with the neighbouring scores) are in. The scores are those of the batch
+    ``t_k + 1.5 S`` (one support ``S`` for the matched filter, half a support for the
+    comparison with the neighbouring scores) are in, positions being decided in blocks
+    of half a support (so at most ``2 S`` after the instant). The scores are those of the batch
     detector (the residual is recomputed over a buffer that starts one support before
     the first undecided position, which the FIR kernels make exact); :meth:`finish`
     decides the positions near the end of the record as the batch detector does.

@@ -34,8 +34,16 @@ def read_csv(path):
 def test_simulate_ball_impact_instants_equal_the_exact_ones(tmp_path):
     out = tmp_path / "ball.csv"
     result = invoke(
-        "simulate", "impulsive/BouncingBall-v0", "--steps", 600, "--seed", 3, "--param", "e=0.75",
-        "--out", out,
+        "simulate",
+        "impulsive/BouncingBall-v0",
+        "--steps",
+        600,
+        "--seed",
+        3,
+        "--param",
+        "e=0.75",
+        "--out",
+        out,
     )
     assert result.exit_code == 0, result.output
     header, data = read_csv(out)
@@ -76,8 +84,20 @@ def test_simulate_every_env_and_policy(tmp_path, env_id, policy):
 
 def test_simulate_same_seed_same_bytes(tmp_path):
     for name in ("a", "b"):
-        invoke("simulate", "impulsive/FrictionPendulum-v0", "--steps", 100, "--seed", 5,
-               "--noise-std", 0.02, "--policy", "sine", "--out", tmp_path / f"{name}.csv")
+        invoke(
+            "simulate",
+            "impulsive/FrictionPendulum-v0",
+            "--steps",
+            100,
+            "--seed",
+            5,
+            "--noise-std",
+            0.02,
+            "--policy",
+            "sine",
+            "--out",
+            tmp_path / f"{name}.csv",
+        )
     assert (tmp_path / "a.csv").read_bytes() == (tmp_path / "b.csv").read_bytes()
     assert (tmp_path / "a.json").read_bytes() == (tmp_path / "b.json").read_bytes()
 

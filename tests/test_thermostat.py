@@ -102,9 +102,7 @@ def test_reward_penalises_error_and_switches():
 
 
 def test_seed_value_of_b_is_rejected_with_the_reason():
-    with pytest.raises(
-        ValueError, match=r"ThermostatParams\.b .*never reaches.*value: 5\.0"
-    ):
+    with pytest.raises(ValueError, match=r"ThermostatParams\.b .*never reaches.*value: 5\.0"):
         ThermostatParams(a=1.3, b=5.0)
 
 

@@ -1,0 +1,353 @@
+"""Stage 2: the segment models, the output-error fit, detection, the baselines and the CRLB."""
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import impulsive_gym.envs  # noqa: F401
+from impulsive_gym.estimators import identify
+from impulsive_gym.estimators.presets import DESIGN, design, model_description
+from impulsive_gym.estimators.refine import (
+    RefineError,
+    crlb,
+    fit_segments,
+    naive_fit,
+    oracle_fit,
+)
+from impulsive_gym.estimators.segments import pack, segment_model, simulate
+from impulsive_gym.estimators.switching import (
+    OnlineSwitchDetector,
+    detect_switches,
+    estimate_noise_std,
+    velocity_reversals,
+)
+
+TRUTH = {"thermostat": 1.3, "bouncing-ball": 9.81, "rocking-block": 4.0, "friction-pendulum": 0.2}
+NAME = {"thermostat": "a", "bouncing-ball": "g", "rocking-block": "p2", "friction-pendulum": "a0"}
+ENV = {
+    "thermostat": ("impulsive/Thermostat-v0", None),
+    "bouncing-ball": ("impulsive/BouncingBall-v0", {"y0": 10.0}),
+    "rocking-block": ("impulsive/RockingBlock-v0", {"theta0": 0.15}),
+    "friction-pendulum": ("impulsive/FrictionPendulum-v0", {"y0": 0.5}),
+}
+DWELL = {"thermostat": 1.0, "bouncing-ball": 0.9, "rocking-block": 0.8, "friction-pendulum": 5.5}
+
+
+def record(model, dt, duration, seed=0):
+    """Noise-free samples of an env and its true switch instants."""
+    env_id, options = ENV[model]
+    env = gym.make(env_id, dt=dt, max_episode_steps=None)
+    u_max = getattr(env.unwrapped, "u_max", 1.0)
+    _, info = env.reset(seed=seed, options=options)
+    t, y, u = [0.0], [info["y_true"]], []
+    for k in range(round(duration / dt)):
+        if model == "thermostat":
+            a = 0
+        elif model == "friction-pendulum":
+            t_k = k * dt
+            a = np.array([0.12 * math.sin(0.2 * t_k) * math.cos(0.1 * t_k) / u_max])
+        else:
+            a = np.array([0.0])
+        _, _, terminated, _, info = env.step(a)
+        u.append(info["input"])
+        t.append(info["t"])
+        y.append(info["y_true"])
+        if terminated:
+            break
+    u.append(u[-1])
+    t = np.array(t)
+    times = np.array([e.t for e in env.unwrapped.events if 0 < e.t < t[-1]])
+    return t, np.array(y), np.array(u, dtype=float), times
+
+
+# ----------------------------------------------------------------------- segments
+
+CASES = [
+    ("thermostat", [1.3], [1.0, 2.0], [-6.5, 6.5], [2.013, 5.507], [1, 1, 1]),
+    ("bouncing-ball", [9.81], [10.0, 0.0], [25.0, 20.0], [1.43, 3.71], [1, 1, 1]),
+    ("rocking-block", [4.0], [0.15, 0.0], [0.6, -0.5], [0.781, 1.983], [1, -1, 1]),
+    ("friction-pendulum", [0.2], [0.5, 0.0, 0.01], [-0.02, 0.01], [4.99, 7.77], [1, 1, 1]),
+]
+
+
+@pytest.mark.parametrize(
+    ("name", "th", "x0", "eta", "taus", "signs"), CASES, ids=[c[0] for c in CASES]
+)
+def test_the_jacobian_is_the_derivative_of_the_sampled_output(name, th, x0, eta, taus, signs):
+    model = segment_model(name)
+    dt, n = 0.02, 400
+    u = 0.01 * np.sin(np.arange(n) * dt)
+    tr = simulate(model, th, x0, eta, taus, signs, dt, u, n, jac=True, time_columns=True)
+    p = pack(th, x0, eta, taus)
+    nth, ns, nk = len(th), model.n_state, len(taus)
+
+    def f(q):
+        return simulate(
+            model,
+            q[:nth],
+            q[nth : nth + ns],
+            q[nth + ns : nth + ns + nk],
+            q[nth + ns + nk :],
+            signs,
+            dt,
+            u,
+            n,
+        ).y
+
+    for j in range(len(p)):
+        h = 1e-6 * max(1.0, abs(p[j]))
+        e = np.zeros_like(p)
+        e[j] = h
+        numeric = (f(p + e) - f(p - e)) / (2 * h)
+        scale = np.max(np.abs(numeric))
+        assert np.max(np.abs(numeric - tr.jac[:, j])) <= 1e-5 * scale, (name, j)
+
+
+def test_segments_follow_the_closed_forms():
+    dt, n = 0.01, 500
+    t = np.arange(n) * dt
+    # Thermostat: y' = -a y + b q, switched off at 1.234 s (y' jumps by -b).
+    a, b, y0 = 1.3, 6.5, 1.0
+    therm = simulate(
+        segment_model("thermostat"),
+        [a],
+        [y0, -a * y0 + b],
+        [-b],
+        [1.234],
+        [1, 1],
+        dt,
+        np.zeros(n),
+        n,
+    )
+    c = b / a
+    y_on = c + (y0 - c) * np.exp(-a * t)
+    y_switch = c + (y0 - c) * math.exp(-a * 1.234)
+    y_off = y_switch * np.exp(-a * (t - 1.234))
+    expected = np.where(t < 1.234, y_on, y_off)
+    assert np.max(np.abs(therm.y - expected)) < 1e-9
+    # Ball: parabolas, the velocity reversed (times e) at the floor.
+    g, h0, e = 9.81, 2.0, 0.8
+    t1 = math.sqrt(2 * h0 / g)
+    v1 = g * t1
+    ball = simulate(
+        segment_model("bouncing-ball"),
+        [g],
+        [h0, 0.0],
+        [(1 + e) * v1],
+        [t1],
+        [1, 1],
+        dt,
+        np.zeros(n),
+        n,
+    )
+    after = e * v1 * (t - t1) - 0.5 * g * (t - t1) ** 2
+    expected = np.where(t < t1, h0 - 0.5 * g * t**2, after)
+    assert np.max(np.abs(ball.y - expected)) < 1e-12
+
+
+# ------------------------------------------------------------------------ fitting
+
+
+@pytest.mark.parametrize("model", list(TRUTH))
+def test_the_oracle_fit_recovers_noise_free_parameters(model):
+    dt = 0.005 if model == "rocking-block" else 0.02
+    duration = {
+        "thermostat": 20.0,
+        "bouncing-ball": 5.0,
+        "rocking-block": 2.5,
+        "friction-pendulum": 30.0,
+    }[model]
+    t, y, u, times = record(model, dt, duration)
+    fit = oracle_fit(segment_model(model), t, y, u, times, [TRUTH[model] * 1.05])
+    assert abs(fit.theta[NAME[model]] / TRUTH[model] - 1) < 1e-7
+    assert fit.noise_std < 1e-6 * np.max(np.abs(y))
+
+
+EXACT = [
+    ("thermostat", 0.001, 8.0),
+    ("bouncing-ball", 0.001, 5.0),
+    ("rocking-block", 0.001, 2.5),
+    ("friction-pendulum", 0.005, 20.0),  # 1 kHz: the slow test below
+    pytest.param("friction-pendulum", 0.001, 20.0, marks=pytest.mark.slow),
+]
+
+
+@pytest.mark.parametrize(("model", "dt", "duration"), EXACT)
+def test_two_stage_identification_is_exact_on_noise_free_data(model, dt, duration):
+    t, y, u, times = record(model, dt, duration)
+    res = identify(model, t, y, u, dwell=DWELL[model])
+    assert abs(res.params[NAME[model]] / TRUTH[model] - 1) <= 1e-6
+    assert len(res.switch_times) == len(times)
+    assert np.max(np.abs(res.switch_times - times)) < 1e-6
+    assert set(res.params_stage1) == {NAME[model]}
+
+
+def test_refinement_beats_stage_one_on_noisy_data_and_reports_both():
+    t, y, u, times = record("bouncing-ball", 0.02, 9.0)
+    rng = np.random.default_rng(3)
+    std = 0.03 * np.max(np.abs(y))
+    res = identify("bouncing-ball", t, y + rng.normal(0, std, len(y)), u, dwell=0.9)
+    bound = crlb(segment_model("bouncing-ball"), t, y, u, times, [9.81], std)["g"]
+    assert abs(res.params["g"] - 9.81) < 4 * bound
+    assert abs(res.params["g"] - 9.81) < abs(res.params_stage1["g"] - 9.81) + 2 * bound
+    assert res.noise_std == pytest.approx(std, rel=0.1)
+    assert res.noise_std_data == pytest.approx(std, rel=0.15)
+    assert len(res.switch_times) == len(times)
+    assert np.max(np.abs(res.switch_times - times)) < 0.02  # one sample period
+
+
+def test_stage_one_only():
+    t, y, u, _ = record("thermostat", 0.02, 20.0)
+    res = identify("thermostat", t, y, u, stage=1)
+    assert res.params == res.params_stage1
+    assert res.fit is None
+    with pytest.raises(ValueError, match="stage must be 1 or 2"):
+        identify("thermostat", t, y, u, stage=3)
+
+
+def test_the_naive_fit_is_biased_by_the_impulses():
+    t, y, u, times = record("bouncing-ball", 0.02, 5.0)
+    model = segment_model("bouncing-ball")
+    naive = naive_fit(model, t, y, u, [9.81])
+    assert abs(naive.theta["g"] / 9.81 - 1) > 0.1
+    oracle = oracle_fit(model, t, y, u, times, [9.0])
+    assert abs(oracle.theta["g"] / 9.81 - 1) < 1e-9
+
+
+def test_crlb_equals_the_linear_regression_covariance_of_a_parabola():
+    dt, n, std = 0.01, 300, 0.05
+    t = np.arange(n) * dt
+    y = 10.0 - 0.5 * 9.81 * t**2
+    bound = crlb(segment_model("bouncing-ball"), t, y, None, [], [9.81], std)["g"]
+    A = np.stack([np.ones(n), t, -0.5 * t**2], axis=1)
+    expected = std * math.sqrt(np.linalg.inv(A.T @ A)[2, 2])
+    assert bound == pytest.approx(expected, rel=1e-9)
+
+
+def test_the_oracle_attains_the_crlb_over_noise_seeds():
+    t, y, u, times = record("bouncing-ball", 0.02, 5.0)
+    model = segment_model("bouncing-ball")
+    std = 0.3
+    bound = crlb(model, t, y, u, times, [9.81], std)["g"]
+    rng = np.random.default_rng(0)
+    errors = [
+        oracle_fit(model, t, y + rng.normal(0, std, len(y)), u, times, [9.81]).theta["g"] - 9.81
+        for _ in range(40)
+    ]
+    rmse = math.sqrt(np.mean(np.square(errors)))
+    assert 0.7 * bound < rmse < 1.35 * bound
+
+
+def test_fit_rejects_bad_input():
+    model = segment_model("bouncing-ball")
+    t = np.arange(100) * 0.01
+    y = np.ones(100)
+    with pytest.raises(RefineError, match="switch_times"):
+        fit_segments(model, t, y, None, [0.5, 0.3], [9.81])
+    with pytest.raises(RefineError, match="switch_times"):
+        fit_segments(model, t, y, None, [2.0], [9.81])
+    with pytest.raises(RefineError, match="theta0"):
+        fit_segments(model, t, y, None, [], [math.nan])
+    with pytest.raises(RefineError, match="length"):
+        fit_segments(model, t, y[:50], None, [], [9.81])
+    with pytest.raises(RefineError, match="needs the input"):
+        fit_segments(segment_model("friction-pendulum"), t, y, None, [], [0.2])
+    with pytest.raises(RefineError, match="noise_std"):
+        crlb(model, t, y, None, [], [9.81], 0.0)
+    with pytest.raises(RefineError, match="fix_theta"):
+        fit_segments(model, t, y, None, [], [9.81], fix_theta=["m"])
+
+
+def test_nan_samples_are_left_out_of_the_fit():
+    t, y, u, times = record("bouncing-ball", 0.02, 5.0)
+    y = y.copy()
+    y[[10, 50, 51, 120]] = np.nan
+    fit = oracle_fit(segment_model("bouncing-ball"), t, y, u, times, [9.0])
+    assert abs(fit.theta["g"] / 9.81 - 1) < 1e-9
+
+
+# ---------------------------------------------------------------------- detection
+
+
+def test_noise_std_is_estimated_from_the_data():
+    t = np.arange(5000) * 0.01
+    rng = np.random.default_rng(1)
+    y = 3 * np.sin(0.5 * t) + rng.normal(0, 0.07, len(t))
+    assert estimate_noise_std(y) == pytest.approx(0.07, rel=0.05)
+    with pytest.raises(ValueError, match="at least 10"):
+        estimate_noise_std(np.ones(5))
+
+
+def _thermostat_with_switches(taus, dt=0.02, duration=30.0, std=0.0, seed=0):
+    """Closed-form thermostat output (a = 1.3, b = 6.5) switching at ``taus``."""
+    n = round(duration / dt) + 1
+    eta = [(-6.5 if k % 2 == 0 else 6.5) for k in range(len(taus))]
+    tr = simulate(
+        segment_model("thermostat"),
+        [1.3],
+        [1.0, -1.3 + 6.5],
+        eta,
+        taus,
+        np.ones(len(taus) + 1),
+        dt,
+        np.zeros(n),
+        n,
+    )
+    rng = np.random.default_rng(seed)
+    return np.arange(n) * dt, tr.y + rng.normal(0, std, n)
+
+
+def test_a_switch_where_the_seeds_modulating_function_vanishes_is_detected():
+    # The seed's zeta(t_k) = alpha_1(t_k) / alpha_2(t_k) is blind where sin 2t = 0:
+    # the detector uses alpha = 1, which has no zeros.
+    taus = [4.1, 9.3, 14.15, 7 * math.pi, 26.4]  # sin(2 * 7 pi) = 0
+    assert abs(math.sin(2 * taus[3])) < 1e-12
+    t, y = _thermostat_with_switches(taus, std=0.1)
+    model = model_description("thermostat")
+    filt = design(2, 0.02, 1.0, *DESIGN["thermostat"]).filt
+    det = detect_switches(model, {"a": 1.3}, t, y, None, filt)
+    assert len(det.times) == len(taus)
+    assert np.max(np.abs(det.times - taus)) < 0.5 * 0.02 * 3
+    assert det.noise_std == pytest.approx(0.1, rel=0.1)
+
+
+def test_no_false_alarm_on_a_smooth_noisy_record():
+    t, y = _thermostat_with_switches([], std=0.15, duration=60.0, seed=2)
+    filt = design(2, 0.02, 1.0, *DESIGN["thermostat"]).filt
+    det = detect_switches(model_description("thermostat"), {"a": 1.3}, t, y, None, filt)
+    assert len(det.times) == 0
+
+
+def test_online_detection_reports_the_batch_instants_once_their_window_has_passed():
+    taus = [0.6, 4.1, 9.3, 14.15, 22.0, 29.7]
+    t, y = _thermostat_with_switches(taus, std=0.1)
+    model = model_description("thermostat")
+    filt = design(2, 0.02, 1.0, *DESIGN["thermostat"]).filt
+    batch = detect_switches(model, {"a": 1.3}, t, y, None, filt, noise_std=0.1)
+    online = OnlineSwitchDetector(model, {"a": 1.3}, 0.02, filt, 0.1, y_scale=y)
+    found, when = [], []
+    for k in range(0, len(y), 5):
+        new = online.update(y[k : k + 5])
+        found += list(new)
+        when += [t[min(len(t) - 1, k + 4)]] * len(new)
+    found += list(online.finish())
+    assert len(found) == len(batch.times) == len(taus)
+    assert np.max(np.abs(np.array(found) - batch.times)) < 1e-9
+    lag = np.array(when) - np.array(found[: len(when)])
+    # Decided once the window has passed (1.5 supports), in blocks of half a support.
+    assert np.all(lag <= 2 * filt.support + 6 * 0.02)
+    with pytest.raises(ValueError, match="longer than two filter supports"):
+        detect_switches(model, {"a": 1.3}, t[:60], y[:60], None, filt)
+
+
+def test_velocity_reversals_of_a_noisy_swing():
+    t = np.arange(3000) * 0.02
+    rng = np.random.default_rng(4)
+    y = 0.5 * np.cos(0.45 * t) + rng.uniform(-0.02, 0.02, len(t))
+    found = velocity_reversals(t, y, 1.4)
+    expected = np.arange(1, 20) * math.pi / 0.45
+    expected = expected[expected < t[-1] - 1.4]
+    assert len(found) == len(expected)
+    assert np.max(np.abs(found - expected)) < 0.1
