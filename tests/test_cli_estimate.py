@@ -336,3 +336,27 @@ def test_ball_with_a_force_reports_m_under_one_name(tmp_path):
     assert set(result["params"]) == set(result["rel_stderr"]) == {"g", "m"}
     fixed = estimate_json("bouncing-ball", out, "--known", "m=1.0")
     assert set(fixed["params"]) == {"g"}
+
+
+def test_stage_two_reports_both_stages_the_instants_and_the_noise(tmp_path):
+    path, sidecar = simulate(
+        tmp_path, "impulsive/BouncingBall-v0", "--steps", 250, "--noise-std", 0.02
+    )
+    out = estimate_json("bouncing-ball", path)
+    assert out["stage"] == 2
+    true = [t for t in sidecar["switch_times"] if t < 2.5]
+    assert len(out["switch_times"]) == len(true)
+    assert max(abs(a - b) for a, b in zip(out["switch_times"], true, strict=True)) < 0.01
+    assert out["noise_std"] == pytest.approx(0.02, rel=0.2)
+    assert abs(out["params"]["g"] / 9.81 - 1) < 0.01
+    assert set(out["params_stage1"]) == {"g"}
+    one = estimate_json("bouncing-ball", path, "--stage", 1)
+    assert one["stage"] == 1
+    assert one["params"] == one["params_stage1"] == out["params_stage1"]
+
+
+def test_bad_stage_is_refused(tmp_path):
+    path, _ = simulate(tmp_path, "impulsive/BouncingBall-v0", "--steps", 100)
+    result = invoke("estimate", "bouncing-ball", path, "--stage", 3)
+    assert result.exit_code == 2
+    assert "--stage" in result.output
