@@ -240,3 +240,17 @@ def test_render_without_pygame_names_the_pip_command(monkeypatch):
     monkeypatch.setattr(builtins, "__import__", no_pygame)
     with pytest.raises(gym.error.DependencyNotInstalled, match=r"pip install"):
         env.render()
+
+
+def test_rollout_returns_the_episode_as_arrays():
+    from impulsive_gym.envs.rollout import rollout
+
+    rec = rollout("impulsive/BouncingBall-v0", 3.0, seed=0, options={"y0": 10.0}, dt=0.01)
+    assert len(rec.t) == len(rec.y) == len(rec.y_true) == len(rec.u) == 301
+    assert rec.t[-1] == pytest.approx(3.0)
+    assert rec.switch_times[0] == pytest.approx(math.sqrt(2 * 10.0 / 9.81), rel=1e-9)
+    assert rec.params["g"] == 9.81
+    with pytest.raises(ValueError, match="input_fn"):
+        rollout("impulsive/Thermostat-v0", 1.0, input_fn=lambda t: 1.0)
+    with pytest.raises(ValueError, match="duration"):
+        rollout("impulsive/BouncingBall-v0", -1.0)

@@ -2,11 +2,10 @@
 
 import math
 
-import gymnasium as gym
 import numpy as np
 import pytest
 
-import impulsive_gym.envs  # noqa: F401
+from impulsive_gym.envs.rollout import rollout
 from impulsive_gym.estimators import identify
 from impulsive_gym.estimators.presets import DESIGN, design, model_description
 from impulsive_gym.estimators.refine import (
@@ -35,31 +34,17 @@ ENV = {
 DWELL = {"thermostat": 1.0, "bouncing-ball": 0.9, "rocking-block": 0.8, "friction-pendulum": 5.5}
 
 
+def seed_input(t):
+    """The seed's pendulum excitation [rad/s^2]."""
+    return 0.12 * math.sin(0.2 * t) * math.cos(0.1 * t)
+
+
 def record(model, dt, duration, seed=0):
     """Noise-free samples of an env and its true switch instants."""
     env_id, options = ENV[model]
-    env = gym.make(env_id, dt=dt, max_episode_steps=None)
-    u_max = getattr(env.unwrapped, "u_max", 1.0)
-    _, info = env.reset(seed=seed, options=options)
-    t, y, u = [0.0], [info["y_true"]], []
-    for k in range(round(duration / dt)):
-        if model == "thermostat":
-            a = 0
-        elif model == "friction-pendulum":
-            t_k = k * dt
-            a = np.array([0.12 * math.sin(0.2 * t_k) * math.cos(0.1 * t_k) / u_max])
-        else:
-            a = np.array([0.0])
-        _, _, terminated, _, info = env.step(a)
-        u.append(info["input"])
-        t.append(info["t"])
-        y.append(info["y_true"])
-        if terminated:
-            break
-    u.append(u[-1])
-    t = np.array(t)
-    times = np.array([e.t for e in env.unwrapped.events if 0 < e.t < t[-1]])
-    return t, np.array(y), np.array(u, dtype=float), times
+    fn = seed_input if model == "friction-pendulum" else None
+    rec = rollout(env_id, duration, seed=seed, options=options, input_fn=fn, dt=dt)
+    return rec.t, rec.y_true, rec.u, rec.switch_times
 
 
 # ----------------------------------------------------------------------- segments
