@@ -25,12 +25,16 @@ from .switching import (
     Detection,
     detect_switches,
     estimate_noise_std,
+    level_crossings,
     velocity_reversals,
 )
 
 MAX_ROUNDS = 3
-NEWTON_STEPS = 1  # per round, on the reversal instants of a fitted trajectory
-POLISH_WINDOW = 0.05  # how far the final fit may move a reversal, in half-windows
+# Plants whose switches the model itself places: the pendulum's friction flips where
+# y' = 0 (eq. 36), the block's impacts are where theta = 0 (sgn theta in Housner's law).
+EVENTS = {"friction-pendulum": "extremum", "rocking-block": "zero"}
+POLISH_WINDOW = 0.05  # how far the final fit may move an event, in half-windows
+POLISH_SIGNIFICANCE = 3.0  # stds of chi^2_K by which the freed instants must lower the RSS
 SPREAD = (1.0, 0.9, 1.1)  # the multi-start of the first round (later rounds start from it)
 
 
@@ -151,8 +155,8 @@ def _identify(name, t, y, u, dwell, stage, with_input, threshold, alpha, g, know
             1,
         )
     seg = segment_model(name, with_input=with_input, alpha=alpha, g=g)
-    if seg.jump == "level":
-        return _identify_reversals(
+    if name in EVENTS:
+        return _identify_events(
             seg, t, y, y_det, u, coefs, det, sigma, dwell, threshold, name, sorted(held)
         )
     free = True
@@ -215,20 +219,26 @@ def _identify(name, t, y, u, dwell, stage, with_input, threshold, alpha, g, know
     )
 
 
-def _identify_reversals(seg, t, y, y_det, u, coefs, det, sigma, dwell, threshold, name, fixed):
-    """Stage 2 for a model switching at the zeros of ``y'`` (the friction pendulum).
+def _identify_events(seg, t, y, y_det, u, coefs, det, sigma, dwell, threshold, name, fixed):
+    """Stage 2 for a model whose switches are events of its own state (:data:`EVENTS`).
 
-    The instants start as the significant sign changes of a local slope
-    (:func:`~.switching.velocity_reversals`) and are then made consistent with the fit:
-    each round fits the record with the instants fixed, moves each instant by a
-    Newton step towards the zero of the fitted ``y'(tau^-)`` and adds the fitted
-    output's other extrema, until they move by less than 1e-3 sample (at most
-    :data:`MAX_ROUNDS` + 2 rounds). A last fit frees the instants within
-    :data:`POLISH_WINDOW` half-windows of these values.
+    The instants start from the data (significant sign changes of a local slope, or of
+    a local mean) and are then made consistent with the fit: each round fits the record
+    with the instants fixed, moves each by a Newton step towards the event of the
+    fitted trajectory (``y'(tau^-) = 0`` or ``y(tau) = 0``) and adds the fitted output's
+    other events, until they move by less than 1e-3 sample (at most
+    :data:`MAX_ROUNDS` + 2 rounds). A last fit frees the instants near these values and
+    is kept only if it lowers the residual by more than freeing them would by chance
+    (a likelihood-ratio test at :data:`POLISH_SIGNIFICANCE` stds): on noise-free data it
+    always does, on noisy data rarely.
     """
+    kind = EVENTS[name]
     dt = (t[-1] - t[0]) / (len(t) - 1)
     half = 0.25 * dwell
-    times = velocity_reversals(t, y_det, half, noise_std=sigma, threshold=threshold)
+    if kind == "extremum":
+        times = velocity_reversals(t, y_det, half, noise_std=sigma, threshold=threshold)
+    else:
+        times = level_crossings(t, y_det, half, noise_std=sigma, threshold=threshold)
     theta0 = [coefs[k] for k in seg.theta]
     fit, rounds = None, 0
     while rounds < MAX_ROUNDS + 2:
@@ -249,25 +259,23 @@ def _identify_reversals(seg, t, y, y_det, u, coefs, det, sigma, dwell, threshold
         except RefineError:
             break
         theta0 = [fit.theta[k] for k in seg.theta]
-        new = inside
-        for _ in range(NEWTON_STEPS):  # the fit's trajectory up to each instant is fixed
-            new = _newton_reversals(seg, t, u, fit, new, 0.25 * half)
+        new = _newton_events(kind, seg, t, u, fit, inside, 0.25 * half)
         moved = np.max(np.abs(new - inside)) if len(inside) else 0.0
-        # The fitted swing may reverse where no significant slope change was seen (near
-        # the ends of the record): its extrema join the instants.
+        # The fitted trajectory may cross where the data showed no significant change
+        # (near the ends of the record): its events join the instants.
         extra = [
             tau
-            for tau in _extrema(t, fit.y_fit)
+            for tau in _events(kind, t, fit.y_fit)
             if (not len(new) or np.min(np.abs(new - tau)) > 0.5 * half)
             and t[0] + 0.1 * half < tau < t[-1] - 0.1 * half
         ]
         times = np.sort(np.concatenate([new, extra]))
         if moved < 1e-3 * dt and not extra:
             break
-    if fit is not None:  # polish: the instants free near their consistent values
+    if fit is not None and len(times):
         inside = times[(times > t[0]) & (times < t[-1])]
         try:
-            fit = fit_segments(
+            polished = fit_segments(
                 seg,
                 t,
                 y,
@@ -279,7 +287,9 @@ def _identify_reversals(seg, t, y, y_det, u, coefs, det, sigma, dwell, threshold
                 spread=(1.0,),
                 fix_theta=fixed,
             )
-            times = fit.switch_times
+            chance = len(inside) + POLISH_SIGNIFICANCE * math.sqrt(2.0 * len(inside))
+            if fit.rss - polished.rss > chance * fit.noise_std**2:
+                fit, times = polished, polished.switch_times
         except RefineError:
             pass
     det = Detection(
@@ -315,26 +325,36 @@ def _identify_reversals(seg, t, y, y_det, u, coefs, det, sigma, dwell, threshold
     )
 
 
-def _newton_reversals(seg, t, u, fit, taus, limit):
-    """One Newton step ``tau - y'(tau^-) / y''(tau^-)`` per instant (at most ``limit`` [s])."""
+def _newton_events(kind, seg, t, u, fit, taus, limit):
+    """One Newton step per instant towards its event on the fitted model (``<= limit`` s).
+
+    ``extremum``: ``tau - y'(tau^-) / y''(tau^-)``; ``zero``: ``tau - y(tau) / y'(tau^-)``.
+    """
     if not len(taus):
         return taus
     dt = (t[-1] - t[0]) / (len(t) - 1)
     theta = [fit.theta[k] for k in seg.theta]
     rel = np.asarray(taus) - t[0]
     tr = simulate(seg, theta, fit.x0, fit.eta, rel, fit.signs, dt, u, len(t))
-    levels = [fit.x0[2], *fit.eta]
+    levels = [fit.x0[2], *fit.eta] if seg.jump == "level" else None
     out = []
     for k, (tau, (yk, vk, _)) in enumerate(zip(rel, tr.after_switch, strict=True)):
-        uk = float(u[min(len(u) - 1, math.floor(tau / dt + 1e-9))])
-        a = seg.acc(yk, vk, uk, theta, fit.signs[k])[0] + levels[k]
-        step = vk / a if a else 0.0
+        if kind == "extremum":
+            uk = float(u[min(len(u) - 1, math.floor(tau / dt + 1e-9))])
+            a = seg.acc(yk, vk, uk, theta, fit.signs[k])[0] + levels[k]
+            step = vk / a if a else 0.0
+        else:
+            v_before = vk - fit.eta[k]
+            step = yk / v_before if v_before else 0.0
         out.append(tau - float(np.clip(step, -limit, limit)))
     return np.array(out) + t[0]
 
 
-def _extrema(t: np.ndarray, y_fit: np.ndarray) -> list[float]:
-    """Local extrema of a noise-free fitted output [s]."""
-    d = np.diff(y_fit)
-    idx = np.flatnonzero(np.sign(d[1:]) * np.sign(d[:-1]) < 0) + 1
-    return [float(t[j]) for j in idx]
+def _events(kind, t: np.ndarray, y_fit: np.ndarray) -> list[float]:
+    """The events of a noise-free fitted output [s]: its extrema or its zeros."""
+    if kind == "extremum":
+        d = np.diff(y_fit)
+        idx = np.flatnonzero(np.sign(d[1:]) * np.sign(d[:-1]) < 0) + 1
+        return [float(t[j]) for j in idx]
+    idx = np.flatnonzero(np.sign(y_fit[1:]) * np.sign(y_fit[:-1]) < 0)
+    return [float(t[j] + (t[j + 1] - t[j]) * y_fit[j] / (y_fit[j] - y_fit[j + 1])) for j in idx]

@@ -305,6 +305,29 @@ def velocity_reversals(
     Returns:
         The instants [s].
     """
+    return _crossings(t, y, half_window, noise_std, threshold, slope=True)
+
+
+def level_crossings(
+    t: np.ndarray,
+    y: np.ndarray,
+    half_window: float,
+    *,
+    noise_std: float | None = None,
+    threshold: float = DEFAULT_THRESHOLD,
+) -> np.ndarray:
+    """Instants where ``y`` changes sign significantly (the rocking block's impacts).
+
+    As :func:`velocity_reversals`, with the local mean over ``+-half_window`` (std
+    ``sigma / sqrt(2 L + 1)``) in place of the slope: the block's impacts are, by
+    Housner's law, where ``theta = 0``, and a sign change of the angle is far easier to
+    see than the small velocity jump.
+    """
+    return _crossings(t, y, half_window, noise_std, threshold, slope=False)
+
+
+def _crossings(t, y, half_window, noise_std, threshold, slope):
+    """Significant sign changes of the local slope (or mean) of ``y``, timed by its zero."""
     t = np.asarray(t, dtype=np.float64).reshape(-1)
     y = np.asarray(y, dtype=np.float64).reshape(-1)
     dt = (t[-1] - t[0]) / (len(t) - 1)
@@ -312,10 +335,13 @@ def velocity_reversals(
     L = max(2, round(half_window / dt))
     if len(y) < 2 * L + 1:
         return np.array([])
-    s = np.arange(-L, L + 1) * dt
-    k = s / np.dot(s, s)
-    v = np.correlate(y, k, "valid")  # slope at samples L .. n - L - 1
-    level = threshold * sigma * math.sqrt(1.0 / np.dot(s, s))
+    if slope:
+        s = np.arange(-L, L + 1) * dt
+        k = s / np.dot(s, s)
+    else:
+        k = np.full(2 * L + 1, 1.0 / (2 * L + 1))
+    v = np.correlate(y, k, "valid")  # at samples L .. n - L - 1
+    level = threshold * sigma * math.sqrt(np.dot(k, k))
     state = np.where(v > level, 1, np.where(v < -level, -1, 0))
     times = []
     last_sign, last_idx = 0, -1
