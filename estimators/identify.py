@@ -4,9 +4,12 @@ Stage 1 is the switch-agnostic annihilation estimator (:mod:`.annihilation`, see
 Sec. 2-4). Its coefficients feed the detector (:mod:`.switching`), whose instants feed the
 output-error fit of the whole record (:mod:`.refine`); detection is then repeated with
 the refined coefficients and the fit redone while the set of instants changes (at most
-:data:`MAX_ROUNDS` rounds). The instants are free parameters of the fit where the
-impulse is a velocity jump (a kink in ``y``, which times them to a fraction of a sample);
-the pendulum's friction jumps only bend ``y''``, so its instants stay the detector's.
+:data:`MAX_ROUNDS` rounds), the instants free parameters of the fit near their detected
+values (a velocity jump is a kink in ``y``, which times it to a fraction of a sample).
+Where the model itself places the switches (:data:`EVENTS`: the pendulum's friction
+flips at ``y' = 0``, whose jumps only bend ``y''`` and no window sees at the seed's
+noise; the block's impacts at ``theta = 0``), the instants start from the data's sign
+changes and are made consistent with the fitted trajectory instead.
 """
 
 from __future__ import annotations
@@ -143,17 +146,7 @@ def _identify(name, t, y, u, dwell, stage, with_input, threshold, alpha, g, know
     sigma = estimate_noise_std(y_det)
     det = detect_switches(model, coefs, t, y_det, u, filt, noise_std=sigma, threshold=threshold)
     if stage == 1:
-        return Identification(
-            _report(name, coefs),
-            _report(name, coefs),
-            dict.fromkeys(coefs, math.nan),
-            det.times,
-            sigma,
-            sigma,
-            det,
-            None,
-            1,
-        )
+        return _result(name, coefs, None, det.times, sigma, det, 1)
     seg = segment_model(name, with_input=with_input, alpha=alpha, g=g)
     if name in EVENTS:
         return _identify_events(
@@ -194,12 +187,18 @@ def _identify(name, t, y, u, dwell, stage, with_input, threshold, alpha, g, know
         if same:
             break
         times = det.times
+    return _result(name, coefs, fit, fit.switch_times if fit else det.times, sigma, det, rounds)
+
+
+def _result(name, coefs, fit, times, sigma, det, rounds) -> Identification:
+    """The identification from a stage-2 fit (or stage 1's coefficients when it is None)."""
     if fit is None:
+        values = _report(name, coefs)
         return Identification(
-            _report(name, coefs),
-            _report(name, coefs),
-            dict.fromkeys(coefs, math.nan),
-            det.times,
+            values,
+            dict(values),
+            dict.fromkeys(values, math.nan),
+            np.asarray(times),
             sigma,
             sigma,
             det,
@@ -207,15 +206,15 @@ def _identify(name, t, y, u, dwell, stage, with_input, threshold, alpha, g, know
             rounds,
         )
     return Identification(
-        params_stage1=_report(name, coefs),
-        params=_report(name, fit.theta),
-        stderr=dict(fit.stderr),
-        switch_times=fit.switch_times,
-        noise_std=fit.noise_std,
-        noise_std_data=sigma,
-        detection=det,
-        fit=fit,
-        rounds=rounds,
+        _report(name, coefs),
+        _report(name, fit.theta),
+        dict(fit.stderr),
+        np.asarray(times),
+        fit.noise_std,
+        sigma,
+        det,
+        fit,
+        rounds,
     )
 
 
@@ -300,29 +299,7 @@ def _identify_events(seg, t, y, y_det, u, coefs, det, sigma, dwell, threshold, n
         sigma,
         det.score,
     )
-    if fit is None:
-        return Identification(
-            _report(name, coefs),
-            _report(name, coefs),
-            dict.fromkeys(coefs, math.nan),
-            times,
-            sigma,
-            sigma,
-            det,
-            None,
-            rounds,
-        )
-    return Identification(
-        _report(name, coefs),
-        _report(name, fit.theta),
-        dict(fit.stderr),
-        times,
-        fit.noise_std,
-        sigma,
-        det,
-        fit,
-        rounds,
-    )
+    return _result(name, coefs, fit, times, sigma, det, rounds)
 
 
 def _newton_events(kind, seg, t, u, fit, taus, limit):
