@@ -16,10 +16,9 @@ import time
 from collections.abc import Callable
 from typing import NamedTuple
 
-import gymnasium as gym
 import numpy as np
 
-import impulsive_gym.envs  # noqa: F401  (registers the ids)
+from impulsive_gym.envs.rollout import rollout
 from impulsive_gym.estimators import make_estimator
 
 
@@ -75,24 +74,16 @@ def simulate(model: str, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndar
     The seed draws the thermostat's switching thresholds (the mechanical plants start
     from the fixed state of ``CASES``).
     """
-    env_id, _, _, dt, duration, _, _, options, policy = CASES[model]
-    env = gym.make(env_id, dt=dt, max_episode_steps=None)
-    u_max = getattr(env.unwrapped, "u_max", 1.0)
-    _, info = env.reset(seed=seed, options=options)
-    t, y, u = [0.0], [info["y_true"]], []
-    for k in range(round(duration / dt)):
-        if model == "thermostat":
-            a = 0  # no request: the automaton switches at its drawn thresholds
-        else:
-            a = np.array([0.0 if policy is None else policy(k * dt) / u_max])
-        _, _, terminated, _, info = env.step(a)
-        u.append(info["input"])
-        t.append(info["t"])
-        y.append(info["y_true"])
-        if terminated:
-            break
-    u.append(u[-1])
-    return np.array(t), np.array(y), np.array(u, dtype=float)
+    case = CASES[model]
+    rec = rollout(
+        case.env_id,
+        case.duration,
+        seed=seed,
+        options=case.options,
+        input_fn=case.policy,
+        dt=case.dt,
+    )
+    return rec.t, rec.y_true, rec.u
 
 
 def time_to_2pct(t: np.ndarray, est: np.ndarray, truth: float) -> float:

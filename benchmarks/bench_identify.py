@@ -23,13 +23,12 @@ import os
 import sys
 import time
 
-import gymnasium as gym
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(__file__))
 import bench_estimators as be
 
-import impulsive_gym.envs  # noqa: F401  (registers the ids)
+from impulsive_gym.envs.rollout import rollout
 from impulsive_gym.estimators import identify
 from impulsive_gym.estimators.presets import DESIGN, design, model_description
 from impulsive_gym.estimators.refine import crlb, naive_fit, oracle_fit
@@ -46,25 +45,10 @@ RATES = {
 def record(model: str, dt: float, seed: int):
     """Noise-free ``(t, y, u, true instants)`` of a benchmark case at sample period dt."""
     case = be.CASES[model]
-    env = gym.make(case.env_id, dt=dt, max_episode_steps=None)
-    u_max = getattr(env.unwrapped, "u_max", 1.0)
-    _, info = env.reset(seed=seed, options=case.options)
-    t, y, u = [0.0], [info["y_true"]], []
-    for k in range(round(case.duration / dt)):
-        if model == "thermostat":
-            a = 0
-        else:
-            a = np.array([0.0 if case.policy is None else case.policy(k * dt) / u_max])
-        _, _, terminated, _, info = env.step(a)
-        u.append(info["input"])
-        t.append(info["t"])
-        y.append(info["y_true"])
-        if terminated:
-            break
-    u.append(u[-1])
-    t = np.array(t)
-    times = np.array([e.t for e in env.unwrapped.events if 0 < e.t < t[-1]])
-    return t, np.array(y), np.array(u, dtype=float), times
+    rec = rollout(
+        case.env_id, case.duration, seed=seed, options=case.options, input_fn=case.policy, dt=dt
+    )
+    return rec.t, rec.y_true, rec.u, rec.switch_times
 
 
 def match(true: np.ndarray, found: np.ndarray, tol: float):

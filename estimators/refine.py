@@ -222,6 +222,16 @@ def jacobian(model, theta, x0, eta, taus, signs, dt, u, n, *, t_start=0.0, time_
     return np.stack([np.interp(fine, tr.index, col) for col in tr.jac.T], axis=1)
 
 
+def _split(p, nth, ns, n_k, free_times, taus):
+    """``(theta, x0, eta, taus)`` of a parameter vector (``taus`` when not in it)."""
+    return (
+        p[:nth],
+        p[nth : nth + ns],
+        p[nth + ns : nth + ns + n_k],
+        p[nth + ns + n_k :] if free_times else taus,
+    )
+
+
 def _fit_once(
     model, theta0, x0, eta0, taus0, signs, y, u, dt, free_times, fixed, max_nfev=60, window=None
 ):
@@ -240,19 +250,7 @@ def _fit_once(
         return p
 
     def args(q):
-        p = full(q)
-        taus = p[nth + ns + n_k :] if free_times else taus0
-        return (
-            model,
-            p[:nth],
-            p[nth : nth + ns],
-            p[nth + ns : nth + ns + n_k],
-            taus,
-            signs,
-            dt,
-            u,
-            n,
-        )
+        return (model, *_split(full(q), nth, ns, n_k, free_times, taus0), signs, dt, u, n)
 
     def fun(q):
         try:
@@ -408,18 +406,9 @@ def fit_segments(
             stderr[str(name)] = float(math.sqrt(max(cov[i, i], 0.0)))
     except np.linalg.LinAlgError:
         pass
-    taus_fit = p[nth + ns + n_k :] if free_times else taus
-    tr = simulate(
-        model,
-        p[:nth],
-        p[nth : nth + ns],
-        p[nth + ns : nth + ns + n_k],
-        taus_fit,
-        signs,
-        dt,
-        u,
-        len(y),
-    )
+    parts = _split(p, nth, ns, n_k, free_times, taus)
+    taus_fit = parts[3]
+    tr = simulate(model, *parts, signs, dt, u, len(y))
     return SegmentFit(
         theta={name: float(p[i]) for i, name in enumerate(model.theta)},
         stderr=stderr,
