@@ -9,10 +9,10 @@ approach its bound (per-segment fits leave the slow swing's two constants free o
 segment).
 
 The nuisances are initialised segment by segment (each segment starts from where the
-previous one ended; one small fit each), then everything is fitted jointly by
-trust-region least squares (:func:`scipy.optimize.least_squares`, analytic Jacobian).
-Several starts for ``theta`` (the stage-1 estimate and values around it) are tried and
-the smallest residual kept.
+previous one ended; Gauss-Newton steps on its one nuisance), then everything is fitted
+jointly by trust-region least squares (:func:`scipy.optimize.least_squares`, analytic
+Jacobian). Several starts for ``theta`` (the stage-1 estimate and values around it) each
+get a few iterations; the one with the smallest residual is fitted to convergence.
 
 Baselines: :func:`oracle_fit` is the same fit told the true instants (held fixed);
 :func:`naive_fit` ignores the impulses (one smooth segment); :func:`crlb` is the
