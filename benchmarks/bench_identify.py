@@ -122,8 +122,16 @@ def main() -> None:
     rates = {m: RATES[m][pick] for m in RATES}
     tasks = [(m, dt, s) for m in args.models for dt in rates[m] for s in range(args.seeds)]
     start = time.perf_counter()
+    results = []
     with multiprocessing.Pool(args.workers) as pool:
-        results = pool.map(one, tasks, chunksize=1)
+        for k, res in enumerate(pool.imap(one, tasks, chunksize=1), start=1):
+            results.append(res)
+            print(
+                f"[{k}/{len(tasks)}] {res[0]} {1 / res[1]:.0f} Hz done "
+                f"({time.perf_counter() - start:.0f} s)",
+                file=sys.stderr,
+                flush=True,
+            )
     wall = time.perf_counter() - start
     cols = ("stage1", "refined", "oracle", "naive")
     print(
