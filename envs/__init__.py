@@ -12,6 +12,7 @@ from typing import Any
 
 from .base import Event, ImpulsiveEnv, PlantParams
 from .registration import ENV_IDS, ENVS, register_envs
+from .wrappers import EstimatorWrapper, ExcitationReward
 
 _LAZY = {
     "ThermostatEnv": "thermostat",
@@ -24,7 +25,17 @@ _LAZY = {
     "FrictionPendulumParams": "friction_pendulum",
 }
 
-__all__ = ["ENVS", "ENV_IDS", "Event", "ImpulsiveEnv", "PlantParams", "register_envs", *_LAZY]
+__all__ = [
+    "ENVS",
+    "ENV_IDS",
+    "EstimatorWrapper",
+    "Event",
+    "ExcitationReward",
+    "ImpulsiveEnv",
+    "PlantParams",
+    "register_envs",
+    *_LAZY,
+]
 
 
 def __getattr__(name: str) -> Any:

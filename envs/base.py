@@ -453,6 +453,22 @@ class ImpulsiveEnv(gym.Env[np.ndarray, Any]):
 
     # ------------------------------------------------------------------ to implement
 
+    # ------------------------------------------------------------------ estimation
+
+    model_name: ClassVar[str | None] = None  # the estimator preset (estimators.MODELS)
+
+    def estimator_kwargs(self) -> dict[str, Any]:
+        """Keyword arguments of the plant's estimator preset beyond its name and ``dt``.
+
+        The known constants of the current episode's parameters (e.g. the block's
+        ``alpha`` and ``g``); see :func:`impulsive_gym.estimators.make_estimator`.
+        """
+        return {}
+
+    def estimands(self) -> dict[str, float]:
+        """True values of the preset estimator's parameters in this episode (its names)."""
+        raise NotImplementedError
+
     def _reset_state(self, options: dict[str, Any]) -> None:
         """Set the initial true state from ``options`` or draws from ``np_random``."""
         raise NotImplementedError

@@ -166,6 +166,16 @@ class BouncingBallEnv(ForcedPlantEnv):
         self.v = real_value("options['v0']", v0, unit="m/s")
         self.resting = self.y == 0.0 and self.v == 0.0
 
+    model_name = "bouncing-ball"
+
+    def estimator_kwargs(self) -> dict[str, Any]:
+        """The preset's known constants (see :meth:`ImpulsiveEnv.estimator_kwargs`)."""
+        return {"with_input": True}
+
+    def estimands(self) -> dict[str, float]:
+        """True values of the estimator's parameters (see :meth:`ImpulsiveEnv.estimands`)."""
+        return {"g": self.params.g, "m": self.params.m}
+
     def _state_dict(self) -> dict[str, float]:
         return {"y": self.y, "v": self.v, "resting": float(self.resting)}
 

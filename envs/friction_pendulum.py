@@ -219,6 +219,12 @@ class FrictionPendulumEnv(ForcedPlantEnv):
             "friction": self.friction,
         }
 
+    model_name = "friction-pendulum"
+
+    def estimands(self) -> dict[str, float]:
+        """True values of the estimator's parameters (see :meth:`ImpulsiveEnv.estimands`)."""
+        return {"a0": self.params.a0}
+
     def _state_dict(self) -> dict[str, float]:
         return {
             "y": self.y,

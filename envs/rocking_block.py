@@ -268,6 +268,16 @@ class RockingBlockEnv(ForcedPlantEnv):
         self.theta_dot = theta_dot0
         self.tipped = False
 
+    model_name = "rocking-block"
+
+    def estimator_kwargs(self) -> dict[str, Any]:
+        """The preset's known constants (see :meth:`ImpulsiveEnv.estimator_kwargs`)."""
+        return {"alpha": self.params.alpha, "g": self.params.g}
+
+    def estimands(self) -> dict[str, float]:
+        """True values of the estimator's parameters (see :meth:`ImpulsiveEnv.estimands`)."""
+        return {"p2": self.params.p**2}
+
     def _state_dict(self) -> dict[str, float]:
         return {"theta": self.theta, "theta_dot": self.theta_dot}
 

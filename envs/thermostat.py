@@ -187,6 +187,12 @@ class ThermostatEnv(ImpulsiveEnv):
         else:
             self.threshold = float(self.np_random.uniform(max(p.min1, 0.0), p.min2))
 
+    model_name = "thermostat"
+
+    def estimands(self) -> dict[str, float]:
+        """True values of the estimator's parameters (see :meth:`ImpulsiveEnv.estimands`)."""
+        return {"a": self.params.a}
+
     def _state_dict(self) -> dict[str, float]:
         return {"y": self.y, "q": float(self.q)}
 

@@ -20,10 +20,18 @@ from .filters import BSplineBank, BSplineFilter, FilterDesignError, bspline_bank
 from .identify import Identification, identify
 from .model import ModelDescription, Term
 from .modulating import ModulatingFunction
+from .online import OnlineEstimate, OnlineEventDetector, OnlineIdentifier
 from .presets import MODELS, make_estimator, model_description
 from .refine import RefineError, SegmentFit, crlb, fit_segments, naive_fit, oracle_fit
 from .segments import SegmentModel, segment_model
-from .switching import Detection, OnlineSwitchDetector, detect_switches, estimate_noise_std
+from .switching import (
+    Detection,
+    OnlineSwitchDetector,
+    detect_switches,
+    estimate_noise_std,
+    level_crossings,
+    velocity_reversals,
+)
 
 __all__ = [
     "MODELS",
@@ -38,6 +46,9 @@ __all__ = [
     "Identification",
     "ModelDescription",
     "ModulatingFunction",
+    "OnlineEstimate",
+    "OnlineEventDetector",
+    "OnlineIdentifier",
     "OnlineSwitchDetector",
     "RefineError",
     "RunResult",
@@ -50,9 +61,11 @@ __all__ = [
     "estimate_noise_std",
     "fit_segments",
     "identify",
+    "level_crossings",
     "make_estimator",
     "model_description",
     "naive_fit",
     "oracle_fit",
     "segment_model",
+    "velocity_reversals",
 ]

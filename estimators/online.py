@@ -1,0 +1,217 @@
+"""Stage 1 on a stream: the annihilation estimate and the switch instants, sample by sample.
+
+:class:`OnlineIdentifier` is what an env wrapper runs inside the loop: each sample
+updates the annihilation estimator (seed Sec. 2-4, eq. 26-28 and 41-42: the same numbers
+as its batch ``run``) and a switch detector, which reports each instant once its window
+has passed:
+
+* thermostat and ball: the matched filter on the ``alpha = 1`` residual
+  (:class:`~.switching.OnlineSwitchDetector`), which needs the model's coefficients; it
+  starts at the first identifiable estimate with those coefficients and the noise std
+  estimated from the samples so far, replays them, and then follows the stream;
+* rocking block and friction pendulum, whose switches the model itself places
+  (``theta = 0``; ``y' = 0``, eq. 36): :class:`OnlineEventDetector`, the significant sign
+  changes of a local mean or slope over a quarter of the dwell bound.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from .annihilation import AnnihilationEstimator, Estimate
+from .presets import DEFAULT_DWELL, MODELS, make_estimator
+from .switching import (
+    DEFAULT_THRESHOLD,
+    OnlineSwitchDetector,
+    _crossings,
+    estimate_noise_std,
+)
+
+# Models whose switches are events of their own output (as in :mod:`.identify`).
+EVENT_KINDS = {"friction-pendulum": "extremum", "rocking-block": "zero"}
+NOISE_WINDOW = 4096  # samples behind the noise estimate of the event detector
+
+
+class OnlineEventDetector:
+    """Significant sign changes of ``y`` (``"zero"``) or of ``y'`` (``"extremum"``), online.
+
+    The streaming form of :func:`~.switching.level_crossings` and
+    :func:`~.switching.velocity_reversals`: positions are decided in blocks of half a
+    window once the local fit around them is complete, and an instant is reported as
+    soon as the sign on its far side is significant. With ``noise_std`` given the
+    instants are those of the batch functions on the same samples (tested); without it,
+    the noise std is re-estimated from the last :data:`NOISE_WINDOW` samples at each
+    block (the level then applies to the new positions only).
+
+    Args:
+        kind: ``"zero"`` or ``"extremum"``.
+        dt: Sample period [s].
+        half_window: Half-width of the local fit [s].
+        noise_std: Noise std of ``y``, or None to estimate it from the stream.
+        threshold: Significance on each side, in stds.
+    """
+
+    def __init__(self, kind, dt, half_window, *, noise_std=None, threshold=DEFAULT_THRESHOLD):
+        if kind not in ("zero", "extremum"):
+            raise ValueError(f"kind must be 'zero' or 'extremum', actual value: {kind!r}")
+        self.kind, self.dt = kind, float(dt)
+        self.L = max(2, round(half_window / dt))
+        self.half_window = float(half_window)
+        self.noise_std = None if noise_std is None else float(noise_std)
+        self.threshold = float(threshold)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget every sample."""
+        self.y: list[float] = []
+        self.reported: list[float] = []
+
+    def update(self, y) -> np.ndarray:
+        """Add samples; return the instants [s, from the first sample] they decided."""
+        self.y.extend(np.atleast_1d(np.asarray(y, dtype=np.float64)).tolist())
+        n = len(self.y)
+        if n < 2 * self.L + 1 or (n - 2 * self.L - 1) % max(1, self.L // 2):
+            return np.array([])
+        return self._new(n)
+
+    def finish(self) -> np.ndarray:
+        """Instants decided by the last samples."""
+        return self._new(len(self.y)) if len(self.y) >= 2 * self.L + 1 else np.array([])
+
+    def _new(self, n: int) -> np.ndarray:
+        y = np.asarray(self.y)
+        sigma = self.noise_std
+        if sigma is None:
+            sigma = max(estimate_noise_std(y[-NOISE_WINDOW:]), 1e-9 * float(np.max(np.abs(y))))
+        t = np.arange(n) * self.dt
+        times = _crossings(t, y, self.L * self.dt, sigma, self.threshold, self.kind == "extremum")
+        last = self.reported[-1] if self.reported else -math.inf
+        new = times[times > last + 0.5 * self.dt]
+        self.reported.extend(new.tolist())
+        return new
+
+
+@dataclasses.dataclass(frozen=True)
+class OnlineEstimate:
+    """The running stage-1 estimate with the switches detected so far.
+
+    Attributes:
+        estimate: The annihilation estimator's :class:`~.annihilation.Estimate`.
+        switch_times: Every instant detected so far [s].
+        new_switches: The instants this sample decided [s].
+        time_since_switch: Time from the last detected instant (or from ``t = 0``) to
+            the last sample [s].
+    """
+
+    estimate: Estimate
+    switch_times: tuple[float, ...]
+    new_switches: tuple[float, ...]
+    time_since_switch: float
+
+
+class OnlineIdentifier:
+    """Annihilation estimate and switch detection of one plant on a stream of samples.
+
+    Args:
+        name: One of :data:`~.presets.MODELS`, or None for a model without preset
+            detection (then ``estimator`` is required and no switch is detected).
+        dt: Sample period [s].
+        dwell: Lower bound on the dwell time [s] (default: the preset's).
+        estimator: An annihilation estimator to use instead of the preset's.
+        threshold: Detection threshold (stds).
+        **preset: Passed to :func:`~.presets.make_estimator` (``with_input``,
+            ``alpha``, ``g``, ``known``).
+    """
+
+    def __init__(
+        self,
+        name: str | None,
+        dt: float,
+        *,
+        dwell: float | None = None,
+        estimator: AnnihilationEstimator | None = None,
+        threshold: float = DEFAULT_THRESHOLD,
+        **preset,
+    ) -> None:
+        if name is not None and name not in MODELS:
+            raise ValueError(f"model must be one of {MODELS} or None, actual value: {name!r}")
+        if name is None and estimator is None:
+            raise ValueError("an estimator is required when no preset model is named")
+        self.name = name
+        self.dt = float(dt)
+        if dwell is None:
+            dwell = DEFAULT_DWELL[name] if name is not None else math.inf
+        self.dwell = float(dwell)
+        self.estimator = (
+            make_estimator(name, dt, dwell=self.dwell, **preset) if estimator is None else estimator
+        )
+        if not math.isclose(self.estimator.dt, self.dt, rel_tol=1e-12):
+            raise ValueError(
+                f"the estimator's dt ({self.estimator.dt!r} s) differs from dt = {dt!r} s"
+            )
+        self.threshold = float(threshold)
+        self.uses_input = self.estimator.model.uses_input
+        self.reset()
+
+    @property
+    def param_names(self) -> tuple[str, ...]:
+        """Names of the reported parameters, in observation order."""
+        return tuple(self.estimator.report.get(n, (n, 1.0))[0] for n in self.estimator.unknowns)
+
+    def reset(self) -> None:
+        """Forget every sample."""
+        self.estimator.reset()
+        self.y: list[float] = []
+        self.u: list[float] = []
+        self.switch_times: list[float] = []
+        self.last: OnlineEstimate | None = None
+        kind = EVENT_KINDS.get(self.name)
+        self.detector = (
+            OnlineEventDetector(kind, self.dt, 0.25 * self.dwell, threshold=self.threshold)
+            if kind
+            else None
+        )
+
+    def _start_matched_filter(self, params: dict[str, float]) -> np.ndarray:
+        """Start the matched filter with the current coefficients; replay the samples."""
+        coefs = dict(self.estimator.core.known or {})
+        for name in self.estimator.unknowns:  # undo the reporting map (e.g. m = m_inv^-1)
+            shown, power = self.estimator.report.get(name, (name, 1.0))
+            coefs[name] = params[shown] ** (1.0 / power)
+        y = np.asarray(self.y)
+        sigma = estimate_noise_std(y)
+        self.detector = OnlineSwitchDetector(
+            self.estimator.model,
+            coefs,
+            self.dt,
+            self.estimator.config.filt,
+            sigma,
+            threshold=self.threshold,
+            y_scale=y,
+        )
+        return self.detector.update(y, np.asarray(self.u))
+
+    def update(self, t: float, y: float, u: float | None = None) -> OnlineEstimate:
+        """Process the sample at ``t = n dt`` [s]; return the running estimate."""
+        est = self.estimator.update(t, y, u)
+        self.y.append(float(y))
+        self.u.append(0.0 if u is None else float(u))
+        if self.detector is not None:
+            new = (
+                self.detector.update(y)
+                if self.name in EVENT_KINDS
+                else self.detector.update(y, 0.0 if u is None else u)
+            )
+        elif self.name is not None and est.identifiable:
+            new = self._start_matched_filter(est.params)
+        else:
+            new = np.array([])
+        self.switch_times.extend(float(x) for x in new)
+        since = t - (self.switch_times[-1] if self.switch_times else 0.0)
+        self.last = OnlineEstimate(
+            est, tuple(self.switch_times), tuple(float(x) for x in new), max(since, 0.0)
+        )
+        return self.last
