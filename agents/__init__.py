@@ -1,5 +1,29 @@
 """Agents: excitation policies and (in later releases) stable-baselines3 training."""
 
-from .policies import POLICIES, Policy, SinePolicy, ZeroPolicy, make_policy
+from .policies import (
+    BANDS,
+    DEFAULT_INPUT_RMS,
+    POLICIES,
+    ChirpPolicy,
+    Policy,
+    PRBSPolicy,
+    RandomPolicy,
+    SampledPolicy,
+    SinePolicy,
+    ZeroPolicy,
+    make_policy,
+)
 
-__all__ = ["POLICIES", "Policy", "SinePolicy", "ZeroPolicy", "make_policy"]
+__all__ = [
+    "BANDS",
+    "DEFAULT_INPUT_RMS",
+    "POLICIES",
+    "ChirpPolicy",
+    "PRBSPolicy",
+    "Policy",
+    "RandomPolicy",
+    "SampledPolicy",
+    "SinePolicy",
+    "ZeroPolicy",
+    "make_policy",
+]
