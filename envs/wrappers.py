@@ -52,7 +52,9 @@ class EstimateInfo:
     Attributes:
         params: Running estimate of each parameter (NaN before any information).
         rel_stderr: Their relative standard errors (inf before any information).
-        identifiable: Whether every relative standard error is below 2 %.
+        identifiable: Whether every relative standard error is below 2 % and the output
+            has moved beyond its noise
+            (:class:`~impulsive_gym.estimators.online.MotionGate`).
         gamma: ``||P(theta_hat, t)||_F`` at the last sample (cf. eq. 25).
         zeta: The switching function ``alpha_1(t_k)/alpha_2(t_k)`` (eq. 15), or NaN.
         n_samples: Samples processed.
@@ -98,7 +100,8 @@ class EstimatorWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     The parameters are those of :attr:`param_names` (0 before any information); the
     time runs from the last detected switch (from ``t = 0`` before the first); the
-    indicator is 1 once every relative standard error is below 2 %, else 0.
+    indicator is 1 while every relative standard error is below 2 % and the output has
+    moved beyond its noise since ``reset``, else 0.
 
     Infinite estimates are clipped to the float32 range. If the env's observation space
     is a ``Dict``, the keys ``"estimate"``, ``"time_since_switch"`` and
@@ -221,7 +224,7 @@ class EstimatorWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             est = EstimateInfo(
                 dict(e.params),
                 dict(e.rel_stderr),
-                bool(e.identifiable),
+                out.identifiable,
                 float(e.gamma),
                 float(e.zeta),
                 int(e.n_samples),

@@ -33,6 +33,8 @@ from .switching import (
 # Models whose switches are events of their own output (as in :mod:`.identify`).
 EVENT_KINDS = {"friction-pendulum": "extremum", "rocking-block": "zero"}
 NOISE_WINDOW = 4096  # samples behind the noise estimate of the event detector
+GATE_MIN_SAMPLES = 200  # samples before the motion gate may open (its noise estimate)
+GATE_THRESHOLD = 6.0  # stds of the local slope that count as motion
 
 
 class OnlineEventDetector:
@@ -94,12 +96,56 @@ class OnlineEventDetector:
         return new
 
 
+class MotionGate:
+    """Whether the output has moved beyond its noise yet: a significant local slope.
+
+    The slope of a local line over ``+-half_window`` (as in
+    :func:`~.switching.velocity_reversals`) is checked in blocks of half a window against
+    ``threshold`` times its noise std (the noise std of ``y`` from the median absolute
+    4th difference of the last :data:`NOISE_WINDOW` samples), from
+    :data:`GATE_MIN_SAMPLES` samples on (the noise estimate of fewer is too rough). Before that, every window
+    holds noise only, and the least squares of eq. (41-42) can still return a small
+    standard error around a meaningless value (measured: a pendulum at rest under
+    noise reports ``a0`` 35x off with a 1 % standard error); the identifiability
+    indicator of :class:`OnlineIdentifier` therefore also requires the gate to be open.
+    """
+
+    def __init__(self, dt, half_window, *, threshold=GATE_THRESHOLD):
+        self.L = max(2, round(half_window / dt))
+        s = np.arange(-self.L, self.L + 1) * float(dt)
+        self.k = s / np.dot(s, s)
+        self.threshold = float(threshold)
+        self.reset()
+
+    def reset(self) -> None:
+        """Closed, no samples."""
+        self.y: list[float] = []
+        self.open = False
+        self.checked = 0  # slopes known up to this centre index
+
+    def update(self, y: float) -> bool:
+        """Add a sample; return whether the gate is open."""
+        self.y.append(float(y))
+        n, L = len(self.y), self.L
+        if self.open or n < max(2 * L + 1, GATE_MIN_SAMPLES) or n % max(1, L // 2):
+            return self.open
+        arr = np.asarray(self.y)
+        lo = max(0, self.checked - L)
+        v = np.correlate(arr[lo:], self.k, "valid")
+        sigma = max(estimate_noise_std(arr[-NOISE_WINDOW:]), 1e-9 * float(np.max(np.abs(arr))))
+        self.open = bool(np.any(np.abs(v) > self.threshold * sigma * np.linalg.norm(self.k)))
+        self.checked = n - L
+        return self.open
+
+
 @dataclasses.dataclass(frozen=True)
 class OnlineEstimate:
     """The running stage-1 estimate with the switches detected so far.
 
     Attributes:
         estimate: The annihilation estimator's :class:`~.annihilation.Estimate`.
+        identifiable: ``estimate.identifiable`` and the output has moved beyond its
+            noise (:class:`MotionGate`).
         switch_times: Every instant detected so far [s].
         new_switches: The instants this sample decided [s].
         time_since_switch: Time from the last detected instant (or from ``t = 0``) to
@@ -107,6 +153,7 @@ class OnlineEstimate:
     """
 
     estimate: Estimate
+    identifiable: bool
     switch_times: tuple[float, ...]
     new_switches: tuple[float, ...]
     time_since_switch: float
@@ -168,6 +215,7 @@ class OnlineIdentifier:
         self.u: list[float] = []
         self.switch_times: list[float] = []
         self.last: OnlineEstimate | None = None
+        self.gate = MotionGate(self.dt, 0.25 * min(self.dwell, 1e3))
         kind = EVENT_KINDS.get(self.name)
         self.detector = (
             OnlineEventDetector(kind, self.dt, 0.25 * self.dwell, threshold=self.threshold)
@@ -199,19 +247,23 @@ class OnlineIdentifier:
         est = self.estimator.update(t, y, u)
         self.y.append(float(y))
         self.u.append(0.0 if u is None else float(u))
+        moved = self.gate.update(y)
+        identifiable = bool(est.identifiable and moved)
+        new = np.array([])
         if self.detector is not None:
-            new = (
-                self.detector.update(y)
-                if self.name in EVENT_KINDS
-                else self.detector.update(y, 0.0 if u is None else u)
-            )
-        elif self.name is not None and est.identifiable:
+            if self.name in EVENT_KINDS:
+                new = self.detector.update(y)
+            else:
+                new = self.detector.update(y, 0.0 if u is None else u)
+        elif self.name is not None and identifiable:
             new = self._start_matched_filter(est.params)
-        else:
-            new = np.array([])
         self.switch_times.extend(float(x) for x in new)
         since = t - (self.switch_times[-1] if self.switch_times else 0.0)
         self.last = OnlineEstimate(
-            est, tuple(self.switch_times), tuple(float(x) for x in new), max(since, 0.0)
+            est,
+            identifiable,
+            tuple(self.switch_times),
+            tuple(float(x) for x in new),
+            max(since, 0.0),
         )
         return self.last

@@ -120,6 +120,9 @@ def _local_state(model: SegmentModel, t: np.ndarray, y: np.ndarray, u, theta) ->
     return [y0, v0]
 
 
+INIT_SAMPLES = 400  # samples of the first segment behind the initial state's start value
+
+
 def _initial_nuisance(model, theta, y, u, taus, signs, dt):
     """Segment-by-segment start values for the initial state and the nuisances.
 
@@ -135,6 +138,9 @@ def _initial_nuisance(model, theta, y, u, taus, signs, dt):
     jump_col = nth + (2 if level else 1)
     e0 = max(int(bounds[1]), min(n, 3))
     x0 = _local_state(model, t[:e0], y[:e0], u, theta)
+    # A start value needs no more than the segment's first samples (a long first
+    # segment, e.g. the naive fit's whole record, would cost a full fit here).
+    e0 = min(e0, max(INIT_SAMPLES, len(x0) + 1))
     if e0 >= len(x0) + 1:
         cols = slice(nth, nth + model.n_state)
 
@@ -144,7 +150,7 @@ def _initial_nuisance(model, theta, y, u, taus, signs, dt):
         def jac0(x):
             return jacobian(model, theta, x, [], [], signs[:1], dt, u, e0)[:, cols]
 
-        x0 = list(least_squares(fun0, x0, jac=jac0, method="lm").x)
+        x0 = list(least_squares(fun0, x0, jac=jac0, method="lm", max_nfev=100).x)
 
     def segment(j, state, start_t, first, last):
         """Arguments to simulate segment ``j`` and the slice of its own samples.
@@ -300,6 +306,7 @@ def fit_segments(
     spread: Sequence[float] = (1.0, 0.9, 1.1),
     fix_theta: bool | Sequence[str] = False,
     time_window: float | None = None,
+    max_nfev: int = 60,
 ) -> SegmentFit:
     """Output-error fit of the whole record with the given switch instants.
 
@@ -316,6 +323,7 @@ def fit_segments(
         fix_theta: Hold ``theta`` at ``theta0``: all of it (True) or the named unknowns.
             NaN samples of ``y`` are left out of the fit.
         time_window: How far a free instant may move [s] (default two samples).
+        max_nfev: Most residual evaluations of the final (converging) fit.
 
     Returns:
         The fit.
@@ -373,7 +381,7 @@ def fit_segments(
             dt,
             free_times,
             fixed,
-            max_nfev=PROBE_ITERATIONS if len(starts) > 1 else 60,
+            max_nfev=PROBE_ITERATIONS if len(starts) > 1 else max_nfev,
             window=time_window,
         )
         if best is None or fit[1] < best[1]:
@@ -392,6 +400,7 @@ def fit_segments(
             dt,
             free_times,
             fixed,
+            max_nfev=max_nfev,
             window=time_window,
         )
         if fit[1] <= best[1]:

@@ -78,7 +78,7 @@ def test_wrapper_estimate_equals_the_batch_estimator(env_id):
             batch.params[name], rel=1e-6
         )
     assert info["estimate"].n_samples == n
-    assert info["estimate"].identifiable == batch.identifiable
+    assert info["estimate"].identifiable == batch.identifiable  # these outputs move
 
 
 @pytest.mark.parametrize("env_id", ENV_IDS)
@@ -111,6 +111,17 @@ def test_online_event_detector_equals_batch(kind, batch):
     online = np.concatenate([det.update(v) for v in y] + [det.finish()])
     np.testing.assert_allclose(online, batch(t, y, 0.3, noise_std=0.02), atol=1e-12)
     assert len(online) > 5
+
+
+@pytest.mark.parametrize("env_id", ["impulsive/RockingBlock-v0", "impulsive/FrictionPendulum-v0"])
+def test_a_plant_at_rest_under_noise_is_never_identifiable(env_id):
+    dt = CASES[env_id][0]["dt"]
+    env = EstimatorWrapper(gym.make(env_id, dt=dt, noise_std=0.005, max_episode_steps=None))
+    start = {"theta0": 0.0} if "Block" in env_id else {"y0": 0.0}
+    env.reset(seed=0, options=start)
+    flags = [env.step(np.zeros(1, np.float32))[4]["estimate"].identifiable for _ in range(800)]
+    assert not any(flags)
+    assert env.identifier.last.estimate.n_samples > 700
 
 
 def test_same_seed_same_bytes():
