@@ -160,6 +160,7 @@ def _identify(name, t, y, u, dwell, stage, with_input, threshold, alpha, g, know
     while rounds < MAX_ROUNDS:
         rounds += 1
         inside = times[(times > t[0]) & (times < t[-1])]
+        prev = fit
         try:
             fit = fit_segments(
                 seg,
@@ -174,6 +175,9 @@ def _identify(name, t, y, u, dwell, stage, with_input, threshold, alpha, g, know
                 fix_theta=sorted(held),
             )
         except RefineError:
+            break
+        if _worse(fit, prev, len(t)):  # the redetected instants made it worse: keep the last
+            fit = prev
             break
         theta0 = [fit.theta[k] for k in seg.theta]
         new = detect_switches(
@@ -243,6 +247,7 @@ def _identify_events(seg, t, y, y_det, u, coefs, det, sigma, dwell, threshold, n
     while rounds < MAX_ROUNDS + 2:
         rounds += 1
         inside = times[(times > t[0]) & (times < t[-1])]
+        prev = fit
         try:
             fit = fit_segments(
                 seg,
@@ -256,6 +261,9 @@ def _identify_events(seg, t, y, y_det, u, coefs, det, sigma, dwell, threshold, n
                 fix_theta=fixed,
             )
         except RefineError:
+            break
+        if _worse(fit, prev, len(t)):  # the new instants made the fit worse: keep the last
+            fit, times = prev, prev.switch_times
             break
         theta0 = [fit.theta[k] for k in seg.theta]
         new = _newton_events(kind, seg, t, u, fit, inside, 0.25 * half)
@@ -300,6 +308,19 @@ def _identify_events(seg, t, y, y_det, u, coefs, det, sigma, dwell, threshold, n
         det.score,
     )
     return _result(name, coefs, fit, times, sigma, det, rounds)
+
+
+def _worse(fit: SegmentFit, prev: SegmentFit | None, n: int) -> bool:
+    """Whether ``fit`` has a larger residual than ``prev`` by more than chance.
+
+    The residual sum of squares of ``n`` samples has a relative std of ``sqrt(2 / n)``;
+    a round whose instants raise it by more than :data:`POLISH_SIGNIFICANCE` of those
+    made the fit worse (measured: an extra event placed in a stick phase, where the
+    model does not hold, made the next rounds diverge).
+    """
+    if prev is None:
+        return False
+    return not fit.rss <= prev.rss * (1.0 + POLISH_SIGNIFICANCE * math.sqrt(2.0 / n))
 
 
 def _newton_events(kind, seg, t, u, fit, taus, limit):

@@ -7,8 +7,9 @@ has passed:
 
 * thermostat and ball: the matched filter on the ``alpha = 1`` residual
   (:class:`~.switching.OnlineSwitchDetector`), which needs the model's coefficients; it
-  starts at the first identifiable estimate with those coefficients and the noise std
-  estimated from the samples so far, replays them, and then follows the stream;
+  starts once the output has moved and every relative standard error is below
+  :data:`DETECT_RTOL`, with those coefficients and the noise std estimated from the
+  samples so far, replays them, and then follows the stream;
 * rocking block and friction pendulum, whose switches the model itself places
   (``theta = 0``; ``y' = 0``, eq. 36): :class:`OnlineEventDetector`, the significant sign
   changes of a local mean or slope over a quarter of the dwell bound.
@@ -34,6 +35,9 @@ from .switching import (
 EVENT_KINDS = {"friction-pendulum": "extremum", "rocking-block": "zero"}
 NOISE_WINDOW = 4096  # samples behind the noise estimate of the event detector
 GATE_MIN_SAMPLES = 200  # samples before the motion gate may open (its noise estimate)
+# The matched filter starts once every relative standard error is below this: its
+# threshold is in noise stds, so coefficients within ~10 % only cost a little score.
+DETECT_RTOL = 0.1
 GATE_THRESHOLD = 6.0  # stds of the local slope that count as motion
 
 
@@ -103,10 +107,11 @@ class MotionGate:
     :func:`~.switching.velocity_reversals`) is checked in blocks of half a window against
     ``threshold`` times its noise std (the noise std of ``y`` from the median absolute
     4th difference of the last :data:`NOISE_WINDOW` samples), from
-    :data:`GATE_MIN_SAMPLES` samples on (the noise estimate of fewer is too rough). Before that, every window
-    holds noise only, and the least squares of eq. (41-42) can still return a small
-    standard error around a meaningless value (measured: a pendulum at rest under
-    noise reports ``a0`` 35x off with a 1 % standard error); the identifiability
+    :data:`GATE_MIN_SAMPLES` samples on (the noise estimate of fewer is too rough).
+    Before the output moves, every window holds noise only, and the least squares of
+    eq. (41-42) can still return a small standard error around a meaningless value
+    (measured: a pendulum at rest under noise reports ``a0`` 35x off with a 1 %
+    standard error); the identifiability
     indicator of :class:`OnlineIdentifier` therefore also requires the gate to be open.
     """
 
@@ -255,7 +260,12 @@ class OnlineIdentifier:
                 new = self.detector.update(y)
             else:
                 new = self.detector.update(y, 0.0 if u is None else u)
-        elif self.name is not None and identifiable:
+        elif (
+            self.name is not None
+            and moved
+            and all(r < DETECT_RTOL for r in est.rel_stderr.values())
+            and all(math.isfinite(v) and v != 0 for v in est.params.values())
+        ):
             new = self._start_matched_filter(est.params)
         self.switch_times.extend(float(x) for x in new)
         since = t - (self.switch_times[-1] if self.switch_times else 0.0)

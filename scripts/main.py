@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import click
 
+from .bench import bench
 from .estimate import estimate
+from .evaluate import evaluate
 from .list_cmd import list_cmd
 from .simulate import simulate
 
@@ -18,6 +20,8 @@ def cli() -> None:
 cli.add_command(list_cmd)
 cli.add_command(estimate)
 cli.add_command(simulate)
+cli.add_command(evaluate)
+cli.add_command(bench)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -1,0 +1,116 @@
+"""``impulsive-gym bench``: every plant under every excitation policy, at two noise levels."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import click
+
+from impulsive_gym.agents import DEFAULT_INPUT_RMS, POLICIES
+from impulsive_gym.agents.evaluation import SCENARIOS
+
+from .report import (
+    LEGEND,
+    SHORT,
+    check,
+    default_workers,
+    episode_seed,
+    parse_seeds,
+    run_all,
+    table,
+    write_outputs,
+)
+
+PLANTS = {v.replace(" ", "-"): k for k, v in SHORT.items()}  # thermostat, bouncing-ball, ...
+
+
+def _plants(text: str) -> list[str]:
+    names = [p.strip() for p in text.split(",") if p.strip()]
+    bad = [p for p in names if p not in PLANTS]
+    if bad or not names:
+        raise click.BadParameter(
+            f"plants must be among {sorted(PLANTS)} (comma separated), actual value: {text!r}",
+            param_hint="--plants",
+        )
+    return [PLANTS[p] for p in names]
+
+
+@click.command()
+@click.option(
+    "--seeds",
+    default="0-4",
+    show_default=True,
+    help="Seeds, e.g. 0-4 or 1,5,9 (each one episode per cell, more with --episodes).",
+)
+@click.option(
+    "--episodes",
+    type=click.IntRange(min=1),
+    default=1,
+    show_default=True,
+    help="Episodes per seed and cell (the first uses the seed itself).",
+)
+@click.option(
+    "--plants",
+    default=",".join(PLANTS),
+    show_default=True,
+    help="Comma-separated plants.",
+)
+@click.option(
+    "--workers",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Worker processes (default: every core).",
+)
+@click.option(
+    "--no-refine",
+    is_flag=True,
+    help="Skip stage 2 and the naive fit (stage 1 only, much faster).",
+)
+@click.option(
+    "--out",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=Path("results"),
+    show_default=True,
+    help="Folder for the CSV, the markdown table and the plots.",
+)
+def bench(seeds, episodes, plants, workers, no_refine, out) -> None:
+    """Identifiability of every plant under zero, sine, chirp, PRBS and random inputs.
+
+    Each plant runs its scenario (impulsive_gym.agents.evaluation.SCENARIOS: sampling,
+    length, start) at two noise levels (none, and about the seed paper's), every policy
+    at the same input RMS (DEFAULT_INPUT_RMS), with the online estimator in the loop
+    (EstimatorWrapper), then the stage-2 refit and the naive fit. Prints the table
+    (best policy per plant marked *) and writes OUT/episodes.csv, summary.{csv,md,json}
+    and PNG plots. The same seeds give the same files.
+    """
+    seed_list = parse_seeds(seeds)
+    env_ids = _plants(plants)
+    tasks = []
+    for env_id in env_ids:
+        sc = SCENARIOS[env_id]
+        for policy in POLICIES:
+            rms = DEFAULT_INPUT_RMS.get(env_id) if policy != "zero" else None
+            for noise in sc.noise_levels:
+                for seed in seed_list:
+                    for j in range(episodes):
+                        tasks.append(
+                            {
+                                "env_id": env_id,
+                                "policy": policy,
+                                "seed": episode_seed(seed, j),
+                                "noise_std": noise,
+                                "input_rms": rms,
+                                "refine": not no_refine,
+                            }
+                        )
+    start = time.perf_counter()
+    check(tasks)
+    results = run_all(tasks, workers or default_workers(), "bench")
+    summary, files = write_outputs(results, out, None)
+    click.echo(table(summary))
+    click.echo("\n" + LEGEND)
+    click.echo(
+        f"\n{len(results)} episodes in {time.perf_counter() - start:.0f} s; "
+        f"wrote {', '.join(files)} to {out}/"
+    )
