@@ -277,28 +277,13 @@ def _make_env(env_id, noise_std, duration, env_kwargs):
     return env, sc, float(noise_std), float(duration)
 
 
-def check_episode(
-    env_id: str,
-    policy: str | Callable[[gym.Env], Any] = "zero",
-    *,
-    seed: int = 0,
-    noise_std: float | None = None,
-    input_rms: float | None = None,
-    duration: float | None = None,
-    options: dict[str, float] | None = None,
-    refine: bool = True,
-    **env_kwargs: Any,
-) -> None:
+def check_episode(env_id: str, policy: str | Callable[[gym.Env], Any] = "zero", **kwargs) -> None:
     """Raise the ``ValueError`` that :func:`run_episode` would raise, without running it.
 
-    Builds the env and the policy only (a bad env argument, an infeasible input RMS,
-    a missing agent file), so that a batch of episodes can be checked before any runs.
+    Builds the env and the policy only (a bad env argument, an infeasible input RMS, a
+    missing agent file), so that a batch of episodes can be checked before any runs.
     """
-    env, _, _, duration = _make_env(env_id, noise_std, duration, env_kwargs)
-    try:
-        _policy(policy, env, input_rms, round(duration / env.unwrapped.dt) * env.unwrapped.dt, seed)
-    finally:
-        env.close()
+    run_episode(env_id, policy, **kwargs, _check_only=True)
 
 
 def run_episode(
@@ -311,8 +296,9 @@ def run_episode(
     duration: float | None = None,
     options: dict[str, float] | None = None,
     refine: bool = True,
+    _check_only: bool = False,
     **env_kwargs: Any,
-) -> EpisodeResult:
+) -> EpisodeResult | None:
     """Run one episode of ``env_id`` under a policy with the estimator in the loop.
 
     Args:
@@ -341,6 +327,9 @@ def run_episode(
     dt = base.dt
     n_steps = round(duration / dt)
     act = _policy(policy, env, input_rms, n_steps * dt, seed)
+    if _check_only:
+        env.close()
+        return None
     name = policy if isinstance(policy, str) else getattr(policy, "__name__", "custom")
     obs, info = env.reset(seed=seed, options=dict(options) if options else None)
     ys, us, est_trace, ident = [info["y_measured"]], [], [], []

@@ -412,7 +412,39 @@ class ChirpPolicy(SampledPolicy):
 
 
 class _HeldLevelsPolicy(SampledPolicy):
-    """Levels held for a bit period ``pi / w_hi``; bit ``j = floor(k dt / T_bit)``."""
+    """Levels held for a bit period ``pi / w_hi``; bit ``j = floor(k dt / T_bit)``.
+
+    Args:
+        action_space: The env's action space.
+        dt: Sample period [s].
+        horizon: Span of the RMS [s].
+        band: ``(w_lo, w_hi)`` [rad/s]; the bit (hold) period is ``pi / w_hi`` [s].
+        input_rms: RMS [input units] over the horizon.
+        u_max: See :class:`Policy`.
+        seed: Seed of the sequence (see the subclass).
+        time_index: See :class:`Policy`.
+    """
+
+    def __init__(
+        self,
+        action_space: spaces.Space,
+        dt: float,
+        horizon: float,
+        band: tuple[float, float],
+        input_rms: float = 1.0,
+        u_max: float = 1.0,
+        *,
+        seed: int | None = None,
+        time_index: int | None = -1,
+    ) -> None:
+        super().__init__(action_space, dt, horizon, input_rms, u_max, time_index=time_index)
+        self._setup_bits(band)
+        self._draw(np.random.default_rng(seed))
+        self._finish()
+
+    def _draw(self, rng: np.random.Generator) -> None:
+        """Set up the sequence from the seeded generator."""
+        raise NotImplementedError
 
     def _setup_bits(self, band: tuple[float, float]) -> None:
         self.band = _check_band(band, self.dt)
@@ -432,44 +464,21 @@ class PRBSPolicy(_HeldLevelsPolicy):
     horizon the register runs on, i.e. the sequence repeats with the period ``2^m - 1``
     bits. A binary sequence has ``A = input_rms`` (computed on the grid all the same).
 
-    Args:
-        action_space: The env's action space.
-        dt: Sample period [s].
-        horizon: Span of the RMS [s].
-        band: ``(w_lo, w_hi)`` [rad/s]; the bit period is ``pi / w_hi`` [s].
-        input_rms: RMS [input units] over the horizon.
-        u_max: See :class:`Policy`.
-        seed: Seed of the initial register.
-        time_index: See :class:`Policy`.
+    Arguments as :class:`_HeldLevelsPolicy`; ``seed`` seeds the initial register.
     """
 
     name = "prbs"
 
-    def __init__(
-        self,
-        action_space: spaces.Space,
-        dt: float,
-        horizon: float,
-        band: tuple[float, float],
-        input_rms: float = 1.0,
-        u_max: float = 1.0,
-        *,
-        seed: int | None = None,
-        time_index: int | None = -1,
-    ) -> None:
-        super().__init__(action_space, dt, horizon, input_rms, u_max, time_index=time_index)
-        self._setup_bits(band)
+    def _draw(self, rng: np.random.Generator) -> None:
         fitting = [m for m in _LFSR_TAPS if 2**m - 1 >= self.n_bits]
         if not fitting:
             raise ValueError(
                 f"the horizon holds {self.n_bits} PRBS bits, more than the longest LFSR "
-                f"period 2^{max(_LFSR_TAPS)} - 1; actual value: horizon={horizon!r}"
+                f"period 2^{max(_LFSR_TAPS)} - 1; actual value: horizon={self.horizon!r}"
             )
         self.degree = min(fitting)
-        register = int(np.random.default_rng(seed).integers(1, 2**self.degree))
-        self.register = register
-        self._bits = self._lfsr(self.degree, register)
-        self._finish()
+        self.register = int(rng.integers(1, 2**self.degree))
+        self._bits = self._lfsr(self.degree, self.register)
 
     @staticmethod
     def _lfsr(m: int, register: int) -> np.ndarray:
@@ -497,36 +506,14 @@ class RandomPolicy(_HeldLevelsPolicy):
     from the same generator when first needed. ``A`` [input units] is set so that the grid
     RMS over the horizon is exactly ``input_rms``.
 
-    Args:
-        action_space: The env's action space.
-        dt: Sample period [s].
-        horizon: Span of the RMS [s].
-        band: ``(w_lo, w_hi)`` [rad/s]; the hold period is ``pi / w_hi`` [s].
-        input_rms: RMS [input units] over the horizon.
-        u_max: See :class:`Policy`.
-        seed: Seed of the levels.
-        time_index: See :class:`Policy`.
+    Arguments as :class:`_HeldLevelsPolicy`; ``seed`` seeds the levels.
     """
 
     name = "random"
 
-    def __init__(
-        self,
-        action_space: spaces.Space,
-        dt: float,
-        horizon: float,
-        band: tuple[float, float],
-        input_rms: float = 1.0,
-        u_max: float = 1.0,
-        *,
-        seed: int | None = None,
-        time_index: int | None = -1,
-    ) -> None:
-        super().__init__(action_space, dt, horizon, input_rms, u_max, time_index=time_index)
-        self._setup_bits(band)
-        self._rng = np.random.default_rng(seed)
+    def _draw(self, rng: np.random.Generator) -> None:
+        self._rng = rng
         self._levels = np.empty(0)
-        self._finish()
 
     def _unscaled(self, k: np.ndarray) -> np.ndarray:
         j = self._bit_index(k)

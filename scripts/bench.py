@@ -15,6 +15,7 @@ from .report import (
     SHORT,
     check,
     default_workers,
+    episode_options,
     episode_seed,
     parse_seeds,
     run_all,
@@ -37,35 +38,12 @@ def _plants(text: str) -> list[str]:
 
 
 @click.command()
-@click.option(
-    "--seeds",
-    default="0-4",
-    show_default=True,
-    help="Seeds, e.g. 0-4 or 1,5,9 (each one episode per cell, more with --episodes).",
-)
-@click.option(
-    "--episodes",
-    type=click.IntRange(min=1),
-    default=1,
-    show_default=True,
-    help="Episodes per seed and cell (the first uses the seed itself).",
-)
+@episode_options
 @click.option(
     "--plants",
     default=",".join(PLANTS),
     show_default=True,
     help="Comma-separated plants.",
-)
-@click.option(
-    "--workers",
-    type=click.IntRange(min=1),
-    default=None,
-    help="Worker processes (default: every core).",
-)
-@click.option(
-    "--no-refine",
-    is_flag=True,
-    help="Skip stage 2 and the naive fit (stage 1 only, much faster).",
 )
 @click.option(
     "--out",

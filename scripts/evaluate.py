@@ -13,6 +13,7 @@ from .report import (
     LEGEND,
     check,
     default_workers,
+    episode_options,
     episode_seed,
     parse_seeds,
     run_all,
@@ -52,8 +53,7 @@ def _check_policy(value: str) -> str:
     show_default=True,
     help=f"One of {', '.join(POLICIES)}, or agent:PATH (a saved SB3 model); repeatable.",
 )
-@click.option("--episodes", type=click.IntRange(min=1), default=1, show_default=True)
-@click.option("--seeds", default="0-4", show_default=True, help="Seeds, e.g. 0-4 or 1,5,9.")
+@episode_options
 @click.option(
     "--noise-std",
     type=click.FloatRange(min=0),
@@ -72,8 +72,6 @@ def _check_policy(value: str) -> str:
     default=None,
     help="Episode length [s] (default: the scenario's).",
 )
-@click.option("--workers", type=click.IntRange(min=1), default=None, help="Default: every core.")
-@click.option("--no-refine", is_flag=True, help="Skip stage 2 and the naive fit.")
 @click.option(
     "--out",
     type=click.Path(file_okay=False, path_type=Path),
@@ -81,7 +79,7 @@ def _check_policy(value: str) -> str:
     help="Folder for episodes.csv, summary.{csv,json,md} and the plots.",
 )
 def evaluate(
-    env_id, policies, episodes, seeds, noise_std, input_rms, duration, workers, no_refine, out
+    env_id, policies, seeds, episodes, workers, no_refine, noise_std, input_rms, duration, out
 ) -> None:
     """Run episodes of ENV under each --policy with the online estimator in the loop.
 

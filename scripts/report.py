@@ -19,6 +19,39 @@ from tqdm import tqdm
 from impulsive_gym.agents.evaluation import EpisodeResult, check_episode, run_episode, summarize
 
 
+def episode_options(f):
+    """The options ``evaluate`` and ``bench`` share: seeds, episodes, workers, refinement."""
+    options = [
+        click.option(
+            "--seeds",
+            default="0-4",
+            show_default=True,
+            help="Seeds, e.g. 0-4 or 1,5,9 (one episode each, more with --episodes).",
+        ),
+        click.option(
+            "--episodes",
+            type=click.IntRange(min=1),
+            default=1,
+            show_default=True,
+            help="Episodes per seed (the first uses the seed itself).",
+        ),
+        click.option(
+            "--workers",
+            type=click.IntRange(min=1),
+            default=None,
+            help="Worker processes (default: every core).",
+        ),
+        click.option(
+            "--no-refine",
+            is_flag=True,
+            help="Skip stage 2 and the naive fit (stage 1 only, much faster).",
+        ),
+    ]
+    for option in reversed(options):
+        f = option(f)
+    return f
+
+
 def parse_seeds(text: str) -> list[int]:
     """``"0-4"``, ``"1,5,9"`` or a mix (``"0-2,7"``) as a list of seeds."""
     seeds: list[int] = []
@@ -141,6 +174,8 @@ SHORT = {
 def _pct(x: float) -> str:
     if not math.isfinite(x):
         return "-"
+    if x == 0:
+        return "0 %"
     if x < 1e-4:
         return f"{100 * x:.0e} %"
     return f"{100 * x:.2g} %" if x < 0.1 else f"{100 * x:.0f} %"
