@@ -1,4 +1,8 @@
-"""Agents: excitation policies and (in later releases) stable-baselines3 training."""
+"""Agents: excitation policies, and identifiability evaluation under them.
+
+:mod:`.policies` holds the energy-matched excitation inputs, :mod:`.evaluation` the
+episodes with the estimator in the loop; stable-baselines3 training comes later.
+"""
 
 from .policies import (
     BANDS,

@@ -6,7 +6,8 @@ dwell time, move every derivative onto the filters (eq. 22-24), and solve the re
 pencil (eq. 26-28, 41-42) for the unknown coefficients, without knowing the switching
 instants or the impulse sizes; then the switches are detected and the whole record
 refitted on its smooth segments (:func:`identify`), with an oracle, a naive fit and the
-Cramér-Rao bound to compare against.
+Cramér-Rao bound to compare against. :class:`OnlineIdentifier` runs stage 1 and the
+switch detection sample by sample, as the env wrappers do.
 """
 
 from .annihilation import (
