@@ -181,3 +181,12 @@ def test_bad_command_line_input_names_the_value(tmp_path, args, message):
     assert result.exit_code == 2, result.output
     assert message in result.output
     assert not (tmp_path / "episodes.csv").exists()
+
+
+def test_a_refit_round_that_makes_the_fit_worse_is_undone():
+    # Measured: on this record an extra event in a stick phase made the next rounds of
+    # stage 2 diverge (a0 = -38.8 for 0.2); the guard keeps the earlier round (0.1992).
+    r = run_episode(
+        "impulsive/FrictionPendulum-v0", "prbs", seed=0, noise_std=0.01, dt=0.05, input_rms=0.06
+    )
+    assert r.error_refined < 0.01
