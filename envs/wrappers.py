@@ -149,6 +149,8 @@ class EstimatorWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             )
         self._preset = estimator is None
         self._dwell = dwell
+        # the preset's known constants (the block's alpha, g), rebuilt if a reset redraws them
+        self._kwargs = base.estimator_kwargs() if self._preset else {}
         if isinstance(estimator, OnlineIdentifier):
             ident = estimator
         elif isinstance(estimator, AnnihilationEstimator):
@@ -159,7 +161,7 @@ class EstimatorWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
                 dwell=dwell,
             )
         elif estimator is None:
-            ident = OnlineIdentifier(name, base.dt, dwell=dwell, **base.estimator_kwargs())
+            ident = OnlineIdentifier(name, base.dt, dwell=dwell, **self._kwargs)
         else:
             raise TypeError(
                 "estimator must be None, an AnnihilationEstimator or an OnlineIdentifier, "
@@ -266,13 +268,11 @@ class EstimatorWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if self._frozen_at_reset:
             return self._observation(obs), self._info(info)
         base = self.env.unwrapped
-        if self._preset:  # the episode's known constants may have been redrawn
-            kwargs = base.estimator_kwargs()
-            if kwargs != getattr(self, "_kwargs", kwargs):
-                self.identifier = OnlineIdentifier(
-                    base.model_name, base.dt, dwell=self._dwell, **kwargs
-                )
-            self._kwargs = kwargs
+        if self._preset and base.estimator_kwargs() != self._kwargs:
+            self._kwargs = base.estimator_kwargs()
+            self.identifier = OnlineIdentifier(
+                base.model_name, base.dt, dwell=self._dwell, **self._kwargs
+            )
         self.identifier.reset()
         self._pending = None
         self._set(None)

@@ -249,3 +249,17 @@ def test_excitation_reward_bad_arguments():
         ExcitationReward(gym.make("impulsive/Thermostat-v0"), energy_weight=-1)
     wrapped = EstimatorWrapper(gym.make("impulsive/Thermostat-v0"))
     assert ExcitationReward(wrapped).env is wrapped
+
+
+def test_preset_follows_redrawn_known_constants():
+    env = EstimatorWrapper(
+        gym.make("impulsive/RockingBlock-v0", randomize={"alpha": (0.2, 0.3)}, noise_std=0.001)
+    )
+    first = env.identifier
+    for seed in (0, 1):
+        env.reset(seed=seed, options={"theta0": 0.1})
+        assert env.get_wrapper_attr("_kwargs")["alpha"] == env.unwrapped.params.alpha
+    assert env.identifier is not first
+    for _ in range(300):
+        *_, info = env.step(np.zeros(1, np.float32))
+    assert info["estimate"].params["p2"] == pytest.approx(4.0, rel=0.1)
