@@ -120,7 +120,7 @@ def _local_state(model: SegmentModel, t: np.ndarray, y: np.ndarray, u, theta) ->
     return [y0, v0]
 
 
-INIT_SAMPLES = 400  # samples of the first segment behind the initial state's start value
+INIT_SAMPLES = 400  # samples behind the naive fit's initial-state start value
 
 
 def _initial_nuisance(model, theta, y, u, taus, signs, dt):
@@ -138,9 +138,12 @@ def _initial_nuisance(model, theta, y, u, taus, signs, dt):
     jump_col = nth + (2 if level else 1)
     e0 = max(int(bounds[1]), min(n, 3))
     x0 = _local_state(model, t[:e0], y[:e0], u, theta)
-    # A start value needs no more than the segment's first samples (a long first
-    # segment, e.g. the naive fit's whole record, would cost a full fit here).
-    e0 = min(e0, max(INIT_SAMPLES, len(x0) + 1))
+    # The naive fit (no switch) would fit the initial state on the whole record here, a
+    # full fit of the wrong model: its start takes the first samples only. With switches
+    # the first segment is used whole (capping it too, at 400 samples, made a 1 kHz
+    # pendulum's oracle fit end 12 % off instead of 6e-5).
+    if not len(taus):
+        e0 = min(e0, max(INIT_SAMPLES, len(x0) + 1))
     if e0 >= len(x0) + 1:
         cols = slice(nth, nth + model.n_state)
 
