@@ -186,9 +186,13 @@ class ImpulsiveEnv(gym.Env[np.ndarray, Any]):
     :meth:`_true_output`, :meth:`_state_dict`, :meth:`_get_obs` and :meth:`_draw`.
 
     Args:
-        backend: ``"analytic"`` (exact event-driven simulation). ``"pymunk"`` is planned
-            for the mechanical plants and raises ``NotImplementedError`` until it exists.
+        backend: ``"analytic"`` (exact event-driven simulation) or, for the mechanical
+            plants, ``"pymunk"`` (a rigid-body simulation in pymunk/Chipmunk2D with soft,
+            one-substep contacts; see the env's *Backends* section).
         dt: Sample period [s]; ``None`` takes the plant's default.
+        substeps: pymunk physics steps per sample period (an int >= 1); ``None`` takes
+            ``ceil(dt / max_substep)`` with the plant's ``max_substep`` [s]. Only for
+            ``backend="pymunk"``: the analytic simulation has no time step.
         noise: ``"gaussian"`` or ``"uniform"`` measurement noise on the output.
         noise_std: Standard deviation of the measurement noise, in the output's units.
             Uniform noise of standard deviation ``s`` is drawn on ``[-sqrt(3) s, sqrt(3) s]``
@@ -204,8 +208,9 @@ class ImpulsiveEnv(gym.Env[np.ndarray, Any]):
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
 
     params_class: ClassVar[type[PlantParams]]
-    backends_planned: ClassVar[tuple[str, ...]] = ("analytic",)
+    backends: ClassVar[tuple[str, ...]] = ("analytic",)
     default_dt: ClassVar[float] = 0.01
+    max_substep: ClassVar[float] = 1e-3  # [s], the pymunk backend's default step bound
     screen_size: ClassVar[tuple[int, int]] = (480, 360)
 
     def __init__(
@@ -213,6 +218,7 @@ class ImpulsiveEnv(gym.Env[np.ndarray, Any]):
         *,
         backend: str = "analytic",
         dt: float | None = None,
+        substeps: int | None = None,
         noise: str = "gaussian",
         noise_std: float = 0.0,
         randomize: Mapping[str, Any] | None = None,
@@ -222,19 +228,31 @@ class ImpulsiveEnv(gym.Env[np.ndarray, Any]):
         name = type(self).__name__
         if backend not in BACKENDS:
             raise ValueError(f"backend must be one of {BACKENDS}, actual value: {backend!r}")
-        if backend != "analytic":
-            if backend in self.backends_planned:
-                raise NotImplementedError(
-                    f"backend={backend!r} for {name} is not implemented yet; use backend='analytic'"
-                )
+        if backend not in self.backends:
             raise ValueError(
-                f"{name} has no {backend!r} backend (available: 'analytic'), "
-                f"actual value: {backend!r}"
+                f"{name} has no {backend!r} backend (available: "
+                f"{', '.join(map(repr, self.backends))}), actual value: {backend!r}"
             )
         self.backend = backend
         self.dt = real_value(
             "dt", self.default_dt if dt is None else dt, low=0.0, low_open=True, unit="s"
         )
+        if substeps is not None and backend != "pymunk":
+            raise ValueError(
+                f"substeps applies to backend='pymunk' only ({name} has backend={backend!r}), "
+                f"actual value: {substeps!r}"
+            )
+        if backend == "pymunk":
+            if substeps is None:
+                substeps = max(1, math.ceil(self.dt / self.max_substep - 1e-9))
+            if (
+                isinstance(substeps, bool)
+                or not isinstance(substeps, int | np.integer)
+                or substeps < 1
+            ):
+                raise ValueError(f"substeps must be an integer >= 1, actual value: {substeps!r}")
+        self.substeps = None if substeps is None else int(substeps)
+        self._sim: Any = None  # the pymunk simulation of the episode (backend="pymunk")
         if noise not in NOISE_KINDS:
             raise ValueError(f"noise must be one of {NOISE_KINDS}, actual value: {noise!r}")
         self.noise = noise
@@ -303,6 +321,8 @@ class ImpulsiveEnv(gym.Env[np.ndarray, Any]):
         self.events = []
         self.last_action = None
         self._reset_state(options)
+        if self.backend == "pymunk":
+            self._sim = self._make_pymunk_sim()  # a fresh Space: no cached impulses survive
         self._y_true = self._true_output()
         self._y_measured = self._measure(self._y_true)
         obs = self._get_obs(self._y_measured)
@@ -316,7 +336,8 @@ class ImpulsiveEnv(gym.Env[np.ndarray, Any]):
         t0 = self.t
         t1 = (self.k + 1) * self.dt
         n_before = len(self.events)
-        reward, terminated = self._advance(u, t0, t1)
+        advance = self._advance if self._sim is None else self._sim.advance
+        reward, terminated = advance(u, t0, t1)
         self.k += 1
         self.t = t1
         self.last_action = u
@@ -354,7 +375,10 @@ class ImpulsiveEnv(gym.Env[np.ndarray, Any]):
             self._clock = pygame.time.Clock()
         surf = pygame.Surface((width, height))
         surf.fill((255, 255, 255))
-        self._draw(surf, pygame)
+        if self._sim is None:
+            self._draw(surf, pygame)
+        else:
+            self._sim.draw(surf, pygame)
         self._screen.blit(surf, (0, 0))
         if self.render_mode == "human":
             pygame.event.pump()
@@ -491,6 +515,10 @@ class ImpulsiveEnv(gym.Env[np.ndarray, Any]):
 
     def _draw(self, surf: Any, pygame: Any) -> None:
         """Draw the current scene on a pygame ``Surface`` of size ``screen_size``."""
+        raise NotImplementedError
+
+    def _make_pymunk_sim(self) -> Any:
+        """A new pymunk simulation started from the current true state (pymunk backends)."""
         raise NotImplementedError
 
 

@@ -121,6 +121,18 @@ class BouncingBallEnv(ForcedPlantEnv):
     (``info["switch_times"]``); coming to rest and lifting off are recorded in
     ``env.unwrapped.events`` as non-impulsive events.
 
+    ## Backends
+    ``backend="analytic"`` (default) is the exact simulation above. ``backend="pymunk"``
+    simulates a circle of radius 0.05 m (``y`` is its lowest point) falling on a static
+    floor segment in pymunk, with ``substeps`` physics steps per sample period (default
+    ``ceil(dt / 2e-4 s)``, 50 at ``dt = 0.01`` s); the restitution is the product of the
+    elasticities (``e`` on the ball, 1 on the floor), the force is applied to the body,
+    and the impacts in ``info["switch_times"]`` come from ``space.on_collision`` callbacks,
+    dated by the flight parabola inside their substep. Its contacts are soft (they last a
+    substep, the ball overlaps the floor by up to ``|v| dt / substeps``), so its data are
+    the impulsive model only up to that: the estimators' model-mismatch test. See
+    :class:`~impulsive_gym.envs.pymunk_sims.BallSim`.
+
     ## Arguments
     ```python
     import gymnasium as gym
@@ -142,9 +154,10 @@ class BouncingBallEnv(ForcedPlantEnv):
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 100}
     params_class = BouncingBallParams
     params: BouncingBallParams
-    backends_planned = ("analytic", "pymunk")
+    backends = ("analytic", "pymunk")
     default_dt = 0.01
     default_u_max = 20.0
+    max_substep = 2e-4  # [s], pymunk backend
 
     def __init__(self, *, h_target: float = 1.0, **kwargs: Any) -> None:
         super().__init__(**kwargs)
@@ -208,9 +221,19 @@ class BouncingBallEnv(ForcedPlantEnv):
                 self._record(t, "rest", self._state_dict(), self._state_dict(), impulsive=False)
         else:  # pragma: no cover - unreachable with rest_speed > 0
             raise RuntimeError(f"more than {MAX_IMPACTS_PER_STEP} impacts in one step at t={t0}")
+        return self._reward(u), False
+
+    def _reward(self, u: float) -> float:
+        """The reward of a step with input ``u`` [N] ending in the current state."""
+        p = self.params
         apex = self.y + self.v * self.v / (2.0 * p.g)
         cost = ((apex - self.h_target) / self.h_target) ** 2 + 0.01 * (u / (p.m * p.g)) ** 2
-        return -self.dt * cost, False
+        return -self.dt * cost
+
+    def _make_pymunk_sim(self) -> Any:
+        from .pymunk_sims import BallSim
+
+        return BallSim(self)
 
     # ------------------------------------------------------------------ rendering
 

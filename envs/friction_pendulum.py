@@ -147,6 +147,19 @@ class FrictionPendulumEnv(ForcedPlantEnv):
     with positive ``b1``, ``b2`` would push *with* the motion. This env is the seed's form
     with ``b1 = -c1``, ``b2 = -c2``, so that friction opposes motion for ``c1, c2 >= 0``.
 
+    ## Backends
+    ``backend="analytic"`` (default) is the exact simulation above. ``backend="pymunk"``
+    simulates a 1 kg disc on a ``PivotJoint`` 1 m below the pivot in pymunk, with
+    ``substeps`` physics steps per sample period (default ``ceil(dt / 2e-3 s)``, 25 at
+    ``dt = 0.05`` s). Gravity and the input torque are scaled by the moment of inertia so
+    that ``a0`` and ``u`` keep their per-unit-inertia meaning; the dry friction is a
+    ``SimpleMotor`` of rate 0 whose torque limit is the Coulomb level of the current
+    direction (``c1`` turning positively, ``c2`` negatively, the drive's direction at
+    rest), so stick-slip is the solver's. Reversals, sticks and breakaways in
+    ``info["switch_times"]`` come from the bob's angular velocity after each substep,
+    classified by the switching law above. See
+    :class:`~impulsive_gym.envs.pymunk_sims.PendulumSim`.
+
     ## Arguments
     ```python
     import gymnasium as gym
@@ -168,8 +181,9 @@ class FrictionPendulumEnv(ForcedPlantEnv):
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 20}
     params_class = FrictionPendulumParams
     params: FrictionPendulumParams
-    backends_planned = ("analytic", "pymunk")
+    backends = ("analytic", "pymunk")
     default_dt = 0.05  # [s]
+    max_substep = 2e-3  # [s], pymunk backend
     default_u_max = 0.5  # [rad/s^2]
     screen_size = (400, 400)
 
@@ -289,8 +303,17 @@ class FrictionPendulumEnv(ForcedPlantEnv):
             raise RuntimeError(
                 f"more than {MAX_MODE_CHANGES_PER_STEP} friction-mode changes in one step at t={t0}"
             )
+        return self._reward(u), False
+
+    def _reward(self, u: float) -> float:
+        """The reward of a step with input ``u`` [rad/s^2] ending in the current state."""
         cost = (self.y - self.y_ref) ** 2 + 0.1 * u * u
-        return -cost * self.dt, False
+        return -cost * self.dt
+
+    def _make_pymunk_sim(self) -> Any:
+        from .pymunk_sims import PendulumSim
+
+        return PendulumSim(self)
 
     # ------------------------------------------------------------------ rendering
 

@@ -190,6 +190,20 @@ class RockingBlockEnv(ForcedPlantEnv):
     ``u < -g tan(alpha)`` and to ``theta < 0`` when ``u > g tan(alpha)``, the sides on
     which the equation of motion at ``theta = 0+`` / ``0-`` accelerates it away from 0.
 
+    ## Backends
+
+    ``backend="analytic"`` (default) is the exact simulation above. ``backend="pymunk"``
+    simulates a box ``2 R sin(alpha)`` by ``2 R cos(alpha)`` (``R = 3 g / (4 p^2)``) on a
+    static floor in pymunk, with ``substeps`` physics steps per sample period (default
+    ``ceil(dt / 5e-4 s)``, 20 at ``dt = 0.01`` s). Both shapes have elasticity 0 and the
+    corners do not slide, so the solver's plastic corner impact gives Housner's
+    restitution by itself: ``r`` is not used by this backend. The ground acceleration is
+    the d'Alembert pseudo-force ``-m u`` on the block (the floor does not move). Impacts are
+    the sign changes of ``theta`` between substeps (the contact persists while the block
+    rocks, so a ``begin`` callback would miss them), dated by interpolation; tip-over
+    freezes the state at ``|theta| = alpha`` as above. See
+    :class:`~impulsive_gym.envs.pymunk_sims.BlockSim`.
+
     ## Arguments
 
     ```python
@@ -225,9 +239,10 @@ class RockingBlockEnv(ForcedPlantEnv):
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 100}
 
     params_class = RockingBlockParams
-    backends_planned = ("analytic", "pymunk")
+    backends = ("analytic", "pymunk")
     default_dt = 0.01
     default_u_max = 5.0
+    max_substep = 5e-4  # [s], pymunk backend
     params: RockingBlockParams
 
     # drawing constants [px]
@@ -351,7 +366,18 @@ class RockingBlockEnv(ForcedPlantEnv):
                 return 0.0, True
         else:  # pragma: no cover - guarded against by rest_speed > 0
             raise RuntimeError(f"more than {_MAX_EVENTS_PER_STEP} events in one sample period")
-        return 1.0 - (self.theta / alpha) ** 2, False
+        return self._reward(), False
+
+    def _reward(self) -> float:
+        """The reward of a step ending in the current state: ``1 - (theta/alpha)^2``, 0 tipped."""
+        if self.tipped:
+            return 0.0
+        return 1.0 - (self.theta / self.params.alpha) ** 2
+
+    def _make_pymunk_sim(self) -> Any:
+        from .pymunk_sims import BlockSim
+
+        return BlockSim(self)
 
     def _integrate_side(
         self, side: float, ug: float, p2: float, alpha: float, t0: float, t1: float

@@ -140,7 +140,7 @@ class ThermostatEnv(ImpulsiveEnv):
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
     params_class = ThermostatParams
     params: ThermostatParams
-    backends_planned = ("analytic",)
+    backends = ("analytic",)
     default_dt = 0.02
     screen_size = (240, 360)
 

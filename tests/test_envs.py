@@ -13,11 +13,13 @@ import impulsive_gym.envs as ienvs
 from impulsive_gym.envs import ENV_IDS, register_envs
 
 MECHANICAL = [i for i in ENV_IDS if "Thermostat" not in i]
+# Every registered (id, backend) pair: the checks below hold for each simulation.
+VARIANTS = [pytest.param(i.id, b, id=f"{i.id}-{b}") for i in ienvs.ENVS for b in i.backends]
 
 
-@pytest.mark.parametrize("env_id", ENV_IDS)
-def test_gymnasium_check_env(env_id):
-    env = gym.make(env_id, render_mode="rgb_array")  # the checker renders too
+@pytest.mark.parametrize(("env_id", "backend"), VARIANTS)
+def test_gymnasium_check_env(env_id, backend):
+    env = gym.make(env_id, backend=backend, render_mode="rgb_array")  # the checker renders too
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # the checker's warnings are failures here...
         # ...except this one: the measured output carries unbounded (Gaussian) noise and
@@ -27,16 +29,16 @@ def test_gymnasium_check_env(env_id):
     env.close()
 
 
-@pytest.mark.parametrize("env_id", ENV_IDS)
-def test_sb3_check_env(env_id):
-    env = gym.make(env_id)
+@pytest.mark.parametrize(("env_id", "backend"), VARIANTS)
+def test_sb3_check_env(env_id, backend):
+    env = gym.make(env_id, backend=backend)
     sb3_check_env(env, warn=True)
     env.close()
 
 
-@pytest.mark.parametrize("env_id", ENV_IDS)
-def test_render_rgb_array(env_id):
-    env = gym.make(env_id, render_mode="rgb_array")
+@pytest.mark.parametrize(("env_id", "backend"), VARIANTS)
+def test_render_rgb_array(env_id, backend):
+    env = gym.make(env_id, backend=backend, render_mode="rgb_array")
     env.reset(seed=0)
     env.action_space.seed(0)
     frames = [env.render()]
@@ -68,10 +70,11 @@ def rollout(env_id, seed, steps=200, **kwargs):
     return out
 
 
-@pytest.mark.parametrize("env_id", ENV_IDS)
-def test_same_seed_same_bytes_over_200_random_steps(env_id):
-    assert rollout(env_id, 7) == rollout(env_id, 7)
-    assert rollout(env_id, 7) != rollout(env_id, 8)
+@pytest.mark.parametrize(("env_id", "backend"), VARIANTS)
+def test_same_seed_same_bytes_over_200_random_steps(env_id, backend):
+    first = rollout(env_id, 7, backend=backend)
+    assert rollout(env_id, 7, backend=backend) == first
+    assert rollout(env_id, 8, backend=backend) != first
 
 
 @pytest.mark.parametrize("env_id", ENV_IDS)
@@ -142,14 +145,52 @@ def test_unknown_keyword_is_a_type_error(env_id):
         gym.make(env_id, colour="red")
 
 
+def test_registered_backends_are_the_classes_backends():
+    for info in ienvs.ENVS:
+        env = gym.make(info.id)
+        assert type(env.unwrapped).backends == info.backends
+        env.close()
+    assert all("pymunk" in gym.spec(i).make().unwrapped.backends for i in MECHANICAL)
+
+
 @pytest.mark.parametrize("env_id", MECHANICAL)
-def test_pymunk_backend_is_announced(env_id):
-    with pytest.raises(NotImplementedError, match="pymunk"):
-        gym.make(env_id, backend="pymunk")
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"substeps": 0}, "substeps"),
+        ({"substeps": 2.5}, "2.5"),
+        ({"substeps": True}, "True"),
+        ({"substeps": "10"}, "'10'"),
+        ({"backend": "analytic", "substeps": 10}, "pymunk"),
+    ],
+)
+def test_bad_substeps_are_rejected(env_id, kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        gym.make(env_id, **{"backend": "pymunk", **kwargs})
+
+
+@pytest.mark.parametrize("env_id", MECHANICAL)
+def test_pymunk_substeps_default_to_the_plants_bound(env_id):
+    env = gym.make(env_id, backend="pymunk", dt=0.01).unwrapped
+    assert env.substeps == math.ceil(0.01 / type(env).max_substep - 1e-9)
+    assert gym.make(env_id, backend="pymunk", substeps=3).unwrapped.substeps == 3
+    assert gym.make(env_id).unwrapped.substeps is None
+
+
+@pytest.mark.parametrize("env_id", MECHANICAL)
+def test_pymunk_space_is_rebuilt_on_reset(env_id):
+    env = gym.make(env_id, backend="pymunk").unwrapped
+    env.reset(seed=3)
+    first = env._sim.space
+    for _ in range(20):
+        env.step(env.action_space.sample())
+    env.reset(seed=3)
+    assert env._sim.space is not first
+    assert not set(env._sim.space.bodies) & set(first.bodies)
 
 
 def test_thermostat_has_no_pymunk_backend():
-    with pytest.raises(ValueError, match="pymunk"):
+    with pytest.raises(ValueError, match="has no 'pymunk' backend"):
         gym.make("impulsive/Thermostat-v0", backend="pymunk")
 
 

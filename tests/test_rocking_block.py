@@ -419,5 +419,3 @@ def test_render_draws_the_tilted_block():
     assert (frame != 255).any()
     env.close()
     assert RockingBlockEnv.metadata["render_fps"] == 100
-    with pytest.raises(NotImplementedError):
-        RockingBlockEnv(backend="pymunk")
