@@ -10,7 +10,7 @@ import click
 import gymnasium as gym
 
 from impulsive_gym.agents import POLICIES, make_policy
-from impulsive_gym.envs import ENV_IDS
+from impulsive_gym.envs import ENV_IDS, ENVS
 
 
 def _parse_params(pairs: tuple[str, ...]) -> dict[str, float]:
@@ -70,6 +70,19 @@ def _parse_params(pairs: tuple[str, ...]) -> dict[str, float]:
     help="Open-loop input: none, or the seed's product of sines (or its analogue).",
 )
 @click.option(
+    "--backend",
+    type=click.Choice(["analytic", "pymunk"]),
+    default="analytic",
+    show_default=True,
+    help="Exact event-driven simulation, or pymunk physics (ball, block, pendulum).",
+)
+@click.option(
+    "--substeps",
+    type=click.IntRange(min=1),
+    default=None,
+    help="pymunk steps per sample period (default: the plant's bound on the step).",
+)
+@click.option(
     "--out",
     type=click.Path(dir_okay=False, path_type=Path),
     required=True,
@@ -83,6 +96,8 @@ def simulate(
     noise_std: float,
     noise: str,
     policy: str,
+    backend: str,
+    substeps: int | None,
     out: Path,
 ) -> None:
     """Simulate ENV_ID for --steps samples and write a CSV and a JSON sidecar.
@@ -96,9 +111,22 @@ def simulate(
         raise click.BadParameter(
             f"unknown env id {env_id!r}; known: {list(ENV_IDS)}", param_hint="ENV_ID"
         )
+    backends = next(info.backends for info in ENVS if info.id == env_id)
+    if backend not in backends:
+        raise click.BadParameter(
+            f"{env_id} has no {backend!r} backend (available: {list(backends)})",
+            param_hint="--backend",
+        )
+    if substeps is not None and backend != "pymunk":
+        raise click.BadParameter(
+            f"--substeps applies to --backend pymunk only, actual value: {substeps!r}",
+            param_hint="--substeps",
+        )
     kwargs = _parse_params(params)
+    if substeps is not None:
+        kwargs["substeps"] = substeps
     try:
-        env = gym.make(env_id, noise_std=noise_std, noise=noise, **kwargs)
+        env = gym.make(env_id, noise_std=noise_std, noise=noise, backend=backend, **kwargs)
     except (TypeError, ValueError) as exc:
         raise click.BadParameter(str(exc), param_hint="--param") from None
     base = env.unwrapped
@@ -124,6 +152,8 @@ def simulate(
         "seed": seed,
         "steps": len(rows),
         "dt": base.dt,
+        "backend": backend,
+        "substeps": base.substeps,
         "noise": noise,
         "noise_std": noise_std,
         "policy": policy,

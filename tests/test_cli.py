@@ -82,6 +82,23 @@ def test_simulate_every_env_and_policy(tmp_path, env_id, policy):
     assert sidecar["env_id"] == env_id and sidecar["policy"] == policy
 
 
+@pytest.mark.parametrize(
+    "env_id",
+    ["impulsive/BouncingBall-v0", "impulsive/RockingBlock-v0", "impulsive/FrictionPendulum-v0"],
+)
+def test_simulate_pymunk_backend_writes_its_events(tmp_path, env_id):
+    out = tmp_path / "run.csv"
+    args = ["simulate", env_id, "--backend", "pymunk", "--substeps", 7, "--steps", 300]
+    result = invoke(*args, "--policy", "sine", "--out", out)
+    assert result.exit_code == 0, result.output
+    _, data = read_csv(out)
+    assert data.shape[1] == 4 and 0 < len(data) <= 300  # the block may tip over
+    sidecar = json.loads(out.with_suffix(".json").read_text())
+    assert sidecar["backend"] == "pymunk" and sidecar["substeps"] == 7
+    assert all(0.0 <= t <= data[-1, 0] + sidecar["dt"] for t in sidecar["switch_times"])
+    assert sidecar["switch_times"] == sorted(sidecar["switch_times"])
+
+
 def test_simulate_same_seed_same_bytes(tmp_path):
     for name in ("a", "b"):
         invoke(
@@ -112,6 +129,10 @@ def test_simulate_same_seed_same_bytes(tmp_path):
         (["impulsive/BouncingBall-v0", "--param", "mass=2"], "mass"),
         (["impulsive/BouncingBall-v0", "--steps", "0"], "0"),
         (["impulsive/BouncingBall-v0", "--noise-std", "-1"], "-1"),
+        (["impulsive/Thermostat-v0", "--backend", "pymunk"], "no 'pymunk' backend"),
+        (["impulsive/BouncingBall-v0", "--backend", "bullet"], "bullet"),
+        (["impulsive/BouncingBall-v0", "--substeps", "5"], "pymunk only"),
+        (["impulsive/BouncingBall-v0", "--backend", "pymunk", "--substeps", "0"], "0"),
     ],
 )
 def test_simulate_bad_input_names_the_value(tmp_path, args, message):
