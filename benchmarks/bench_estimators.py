@@ -5,7 +5,11 @@ seed paper's noise levels; prints the median and 90th-percentile relative error 
 final estimate, the median time after which the running estimate stays within 2 % of
 the truth, the batch throughput (one core, running estimate off), the online cost per
 sample and its ratio when the window is 10x longer. The noise-free column is the error
-at the benchmark's own sample period. Run: ``python benchmarks/bench_estimators.py``.
+at the benchmark's own sample period. The last rows are model-mismatch data: the same
+records from the pymunk backends (soft contacts, impacts known to a physics substep),
+noise off, with the stage-1 error, the two-stage (refined) error of
+:func:`~impulsive_gym.estimators.identify` and the time to 2 %.
+Run: ``python benchmarks/bench_estimators.py``.
 """
 
 from __future__ import annotations
@@ -19,7 +23,7 @@ from typing import NamedTuple
 import numpy as np
 
 from impulsive_gym.envs.rollout import rollout
-from impulsive_gym.estimators import make_estimator
+from impulsive_gym.estimators import identify, make_estimator
 
 
 class Case(NamedTuple):
@@ -68,11 +72,14 @@ CASES = {
 }
 
 
-def simulate(model: str, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def simulate(
+    model: str, seed: int = 0, backend: str = "analytic"
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Noise-free samples ``(t, y, u)`` of a plant (``u[k]`` held over ``[t_k, t_k+1)``).
 
     The seed draws the thermostat's switching thresholds (the mechanical plants start
-    from the fixed state of ``CASES``).
+    from the fixed state of ``CASES``); ``backend="pymunk"`` takes the mechanical plants'
+    pymunk simulation (model-mismatch data: soft contacts, substep timing).
     """
     case = CASES[model]
     rec = rollout(
@@ -82,6 +89,7 @@ def simulate(model: str, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndar
         options=case.options,
         input_fn=case.policy,
         dt=case.dt,
+        backend=backend,
     )
     return rec.t, rec.y_true, rec.u
 
@@ -157,6 +165,23 @@ def main() -> None:
             f"{model:18s} {dwell:9g} {label:>14s} {clean:11.2e} {100 * np.median(errors):7.2f}% "
             f"{100 * np.percentile(errors, 90):7.2f}% {np.median(times):10.2f} {rate:18.3g} "
             f"{online_us[1]:12.0f} {online_us[10] / online_us[1]:10.2f}"
+        )
+    print()
+    print("model-mismatch data: the same records from backend='pymunk', noise off")
+    print(f"{'plant':26s} {'stage 1':>11s} {'refined':>11s} {'t->2% [s]':>10s} {'switches':>9s}")
+    for model, case in CASES.items():
+        if model == "thermostat":
+            continue  # no pymunk backend: nothing mechanical to simulate
+        t, y, u = simulate(model, backend="pymunk")
+        dwell = DWELL[model]
+        r = make_estimator(model, case.dt, dwell=dwell).run(t, y, u)
+        stage1 = r.final.params[case.name] / case.truth - 1
+        two = identify(model, t, y, u, dwell=dwell)
+        refined = two.params[case.name] / case.truth - 1
+        settle = time_to_2pct(t, r.params[case.name], case.truth)
+        print(
+            f"{model + ' (pymunk)':26s} {stage1:11.2e} {refined:11.2e} {settle:10.2f} "
+            f"{len(two.switch_times):9d}"
         )
 
 
