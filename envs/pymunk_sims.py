@@ -204,8 +204,8 @@ class BlockSim(PymunkSim):
     ``R = 3 g / (4 p^2)``, so that its rocking frequency parameter is ``p``, of unit mass
     (the motion does not depend on it). Both the block and the floor have elasticity 0,
     so an impact is perfectly plastic at the landing corner: the solver's angular-momentum
-    balance then gives Housner's restitution ``1 - 1.5 sin^2(alpha)`` by itself; the
-    env's ``r`` is not used by this backend. The friction coefficient (product of the
+    balance then gives Housner's restitution ``1 - 1.5 sin^2(alpha)`` by itself, and an
+    ``r`` given explicitly is refused (``ValueError``). The friction coefficient (product of the
     two shapes') is :attr:`friction`, far above what keeps the corners from sliding.
 
     The ground acceleration ``u`` [m/s^2] enters as the d'Alembert pseudo-force
@@ -224,8 +224,20 @@ class BlockSim(PymunkSim):
     iterations = 30
     friction: ClassVar[float] = 10.0  # [-], block (the floor's is 1)
 
+    @staticmethod
+    def check_params(params: Any) -> None:
+        """Refuse a restitution ``r`` given explicitly: the solver's impact fixes it."""
+        if not getattr(params, "_r_from_housner", True):
+            raise ValueError(
+                "RockingBlockEnv(backend='pymunk') takes Housner's restitution "
+                f"1 - 1.5 sin^2(alpha) = {1 - 1.5 * math.sin(params.alpha) ** 2!r} from the "
+                "solver's plastic impact and cannot impose another; leave r=None, "
+                f"actual value: r={params.r!r}"
+            )
+
     def _build(self) -> None:
         env, p = self.env, self.env.params
+        self.check_params(p)
         space = self.space
         space.gravity = (0.0, -p.g)
         self.R = 3.0 * p.g / (4.0 * p.p * p.p)  # [m], half-diagonal

@@ -197,11 +197,11 @@ class RockingBlockEnv(ForcedPlantEnv):
     static floor in pymunk, with ``substeps`` physics steps per sample period (default
     ``ceil(dt / 5e-4 s)``, 20 at ``dt = 0.01`` s). Both shapes have elasticity 0 and the
     corners do not slide, so the solver's plastic corner impact gives Housner's
-    restitution by itself: ``r`` is not used by this backend. The ground acceleration is
-    the d'Alembert pseudo-force ``-m u`` on the block (the floor does not move). Impacts are
-    the sign changes of ``theta`` between substeps (the contact persists while the block
-    rocks, so a ``begin`` callback would miss them), dated by interpolation; tip-over
-    freezes the state at ``|theta| = alpha`` as above. See
+    restitution by itself: an explicit ``r`` raises ``ValueError`` with this backend. The
+    ground acceleration is the d'Alembert pseudo-force ``-m u`` on the block (the floor
+    does not move). Impacts are the sign changes of ``theta`` between substeps (the
+    contact persists while the block rocks, so a ``begin`` callback would miss them),
+    dated by interpolation; tip-over freezes the state at ``|theta| = alpha`` as above. See
     :class:`~impulsive_gym.envs.pymunk_sims.BlockSim`.
 
     ## Arguments
@@ -251,6 +251,10 @@ class RockingBlockEnv(ForcedPlantEnv):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
+        if self.backend == "pymunk":
+            from .pymunk_sims import BlockSim
+
+            BlockSim.check_params(self.nominal_params)
         self.theta = 0.0
         self.theta_dot = 0.0
         self.tipped = False

@@ -255,10 +255,10 @@ def test_time_limit_truncates(info):
         assert truncated == (k == info.max_episode_steps - 1)
 
 
-@pytest.mark.parametrize("env_id", ENV_IDS)
-def test_human_render_on_a_virtual_display(env_id, monkeypatch):
+@pytest.mark.parametrize(("env_id", "backend"), VARIANTS)
+def test_human_render_on_a_virtual_display(env_id, backend, monkeypatch):
     monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")  # no screen on CI machines
-    env = gym.make(env_id, render_mode="human")
+    env = gym.make(env_id, backend=backend, render_mode="human")
     env.reset(seed=0)
     for _ in range(3):
         env.step(env.action_space.sample())

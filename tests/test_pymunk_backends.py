@@ -128,6 +128,19 @@ def test_block_amplitude_decay_within_5_percent(theta0, alpha):
         assert ratio == pytest.approx(ana.params.r, rel=0.02)
 
 
+def test_block_refuses_an_explicit_restitution():
+    with pytest.raises(ValueError, match=r"r=0\.5"):
+        gym.make(BLOCK, backend="pymunk", r=0.5)
+    env = gym.make(BLOCK, backend="pymunk", randomize={"r": (0.5, 0.6)})
+    with pytest.raises(ValueError, match="Housner"):
+        env.reset(seed=0)
+    env = gym.make(BLOCK, backend="pymunk", randomize={"alpha": (0.2, 0.3)})
+    env.reset(seed=0)  # r follows alpha by Housner's law: accepted
+    assert env.unwrapped.params.r == pytest.approx(
+        1 - 1.5 * math.sin(env.unwrapped.params.alpha) ** 2
+    )
+
+
 def test_block_tips_over_under_strong_ground_motion():
     env, _ = run(BLOCK, 400, "pymunk", {"theta0": 0.0}, u=-1.0, u_max=9.0)
     assert env.tipped and env.events[-1].kind == "tip"
