@@ -216,13 +216,16 @@ class BlockSim(PymunkSim):
     between substeps (the landing corner touches down exactly then), dated by linear
     interpolation; a sign change slower than ``rest_speed`` is not an impact. An impact
     whose rebound is slower than ``rest_speed`` leaves the block resting until it turns
-    faster than that again (``"uplift"``). When ``|theta|`` reaches ``alpha`` the block
-    tips over: the state is frozen there and the episode terminates, as in the analytic
-    plant.
+    faster than that again with a tilt beyond :attr:`lift_angle` (``"uplift"``). When
+    ``|theta|`` reaches ``alpha`` the block tips over: the state is frozen there and the
+    episode terminates, as in the analytic plant.
     """
 
     iterations = 30
     friction: ClassVar[float] = 10.0  # [-], block (the floor's is 1)
+    # [rad] tilt beyond which a resting block has uplifted: the solver settles a new
+    # contact within ~10 substeps, turning the block by up to 3e-7 rad meanwhile.
+    lift_angle: ClassVar[float] = 1e-6
 
     @staticmethod
     def check_params(params: Any) -> None:
@@ -286,7 +289,7 @@ class BlockSim(PymunkSim):
                 env._record(ts + frac * h, "tip", state, state, impulsive=False)
                 return 0.0, True
             if self.resting:
-                if abs(w) > p.rest_speed:
+                if abs(w) > p.rest_speed and abs(th) > self.lift_angle:
                     self.resting = False
                     state = {"theta": th_pre, "theta_dot": w_pre}
                     env._record(ts, "uplift", state, state, impulsive=False)

@@ -1,6 +1,7 @@
 """The pymunk backends against the analytic plants, noise off, and the estimators on them."""
 
 import math
+import warnings
 
 import gymnasium as gym
 import numpy as np
@@ -152,10 +153,11 @@ def test_block_tips_over_under_strong_ground_motion():
     assert env.events[-1].t == pytest.approx(analytic.events[-1].t, rel=0.01)
 
 
-def test_block_at_rest_stays_flat_below_the_uplift_threshold():
+@pytest.mark.parametrize("fraction", [0.0, 0.2, 0.4, 0.9])
+def test_block_at_rest_stays_flat_below_the_uplift_threshold(fraction):
     block = gym.make(BLOCK).unwrapped
     threshold = block.uplift_threshold / block.u_max  # normalised input
-    env, theta = run(BLOCK, 200, "pymunk", {"theta0": 0.0}, u=0.9 * threshold)
+    env, theta = run(BLOCK, 200, "pymunk", {"theta0": 0.0}, u=fraction * threshold)
     assert np.max(np.abs(theta)) < 1e-6 and not env.events
 
 
@@ -242,3 +244,29 @@ def test_estimators_recover_the_parameters_from_pymunk_data(model):
     stage2 = identify(model, rec.t, rec.y_true, rec.u, dwell=dwell)
     assert stage2.params[name] == pytest.approx(truth, rel=tol)
     assert len(stage2.switch_times) >= len(rec.switch_times) > 0
+
+
+# --------------------------------------------------------------------------- in the loop
+
+
+@pytest.mark.parametrize("env_id", [BALL, BLOCK, PENDULUM])
+def test_estimator_wrapper_runs_on_the_pymunk_backend(env_id):
+    from gymnasium.utils.env_checker import check_env
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    from impulsive_gym.envs import EstimatorWrapper
+
+    env = EstimatorWrapper(gym.make(env_id, backend="pymunk", noise_std=0.01))
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=r".*(Box observation space|different from)")
+        check_env(env, skip_render_check=True)
+        sb3_check_env(env, warn=False)
+
+
+@pytest.mark.parametrize(("env_id", "tol"), [(BALL, 0.01), (PENDULUM, 1e-3)])
+def test_run_episode_scores_pymunk_runs_like_analytic_ones(env_id, tol):
+    from impulsive_gym.agents.evaluation import run_episode
+
+    res = run_episode(env_id, "sine", seed=0, noise_std=1e-4, backend="pymunk")
+    assert res.n_true > 0 and res.recall > 0.5
+    assert res.error_refined < tol
