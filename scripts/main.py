@@ -8,6 +8,7 @@ from .bench import bench
 from .estimate import estimate
 from .evaluate import evaluate
 from .list_cmd import list_cmd
+from .reproduce import reproduce
 from .simulate import simulate
 
 
@@ -22,6 +23,7 @@ cli.add_command(estimate)
 cli.add_command(simulate)
 cli.add_command(evaluate)
 cli.add_command(bench)
+cli.add_command(reproduce)
 
 
 if __name__ == "__main__":  # pragma: no cover
