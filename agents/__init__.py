@@ -1,7 +1,8 @@
 """Agents: excitation policies, and identifiability evaluation under them.
 
 :mod:`.policies` holds the energy-matched excitation inputs, :mod:`.evaluation` the
-episodes with the estimator in the loop; stable-baselines3 training comes later.
+episodes with the estimator in the loop, :mod:`.training` the stable-baselines3 agents
+that excite the plants or control them with or without the estimates.
 """
 
 from .policies import (

@@ -10,6 +10,7 @@ from .evaluate import evaluate
 from .list_cmd import list_cmd
 from .reproduce import reproduce
 from .simulate import simulate
+from .train import train_cmd
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -24,6 +25,7 @@ cli.add_command(simulate)
 cli.add_command(evaluate)
 cli.add_command(bench)
 cli.add_command(reproduce)
+cli.add_command(train_cmd, name="train")
 
 
 if __name__ == "__main__":  # pragma: no cover

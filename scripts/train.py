@@ -1,0 +1,112 @@
+"""``impulsive-gym train``: a stable-baselines3 agent that excites or controls a plant."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import click
+
+from impulsive_gym.agents.training import ALGOS, TASKS, TrainingError, resolve, train
+
+
+@click.command()
+@click.argument("env_id")
+@click.option("--algo", type=click.Choice(ALGOS), default="ppo", show_default=True)
+@click.option(
+    "--task",
+    type=click.Choice(TASKS),
+    default="excite",
+    show_default=True,
+    help="excite: reward the gain in identifiability; control: the plant's own reward "
+    "under parameter randomisation.",
+)
+@click.option(
+    "--estimates/--no-estimates",
+    default=True,
+    show_default=True,
+    help="Whether the agent observes the running estimates (EstimatorWrapper).",
+)
+@click.option(
+    "--timesteps",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Total environment steps (default: n_timesteps of the hyperparameter file).",
+)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option(
+    "--config",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    default=None,
+    help="YAML with 'algo:' and/or 'task:' sections merged over the shipped ones.",
+)
+@click.option(
+    "--checkpoint-freq",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Steps between checkpoints (default: a tenth of the budget).",
+)
+@click.option(
+    "--eval-episodes",
+    type=click.IntRange(min=1),
+    default=5,
+    show_default=True,
+    help="Held-out evaluation episodes (seeds 1000, 1001, ...).",
+)
+@click.option("--resume", is_flag=True, help="Continue from the newest checkpoint in --out.")
+@click.option("--progress/--no-progress", default=True, show_default=True)
+@click.option("--tensorboard", is_flag=True, help="Write tensorboard logs to OUT/tb.")
+@click.option(
+    "--out",
+    type=click.Path(file_okay=False, path_type=Path),
+    required=True,
+    help="Folder for model.zip, config.yml, checkpoints/ and evaluation.json.",
+)
+def train_cmd(
+    env_id: str,
+    algo: str,
+    task: str,
+    estimates: bool,
+    timesteps: int | None,
+    seed: int,
+    config: Path | None,
+    checkpoint_freq: int | None,
+    eval_episodes: int,
+    resume: bool,
+    progress: bool,
+    tensorboard: bool,
+    out: Path,
+) -> None:
+    """Train an SB3 agent on ENV_ID and evaluate it on held-out seeds.
+
+    Hyperparameters come from impulsive_gym/agents/hyperparams/<algo>.yml (RL Zoo style,
+    one section per env id) and tasks.yml, overridden by --config. A killed run continues
+    with the same command and --resume.
+    """
+    try:
+        spec = resolve(
+            env_id,
+            algo,
+            task,
+            estimates=estimates,
+            timesteps=timesteps,
+            seed=seed,
+            config=config,
+            checkpoint_freq=checkpoint_freq,
+        )
+        result = train(
+            spec,
+            out,
+            resume=resume,
+            progress_bar=progress,
+            tensorboard=tensorboard,
+            eval_seeds=tuple(range(1000, 1000 + eval_episodes)),
+        )
+    except TrainingError as exc:
+        raise click.UsageError(str(exc)) from None
+    start = f" (resumed at {result.resumed_from})" if result.resumed_from else ""
+    click.echo(
+        f"{env_id} {algo} {task} ({'with' if estimates else 'without'} estimates): "
+        f"{result.timesteps} steps{start} in {result.seconds:.0f} s -> {result.model_path}"
+    )
+    click.echo(json.dumps(result.evaluation, indent=2))
