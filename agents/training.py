@@ -324,7 +324,8 @@ def train(
             the checkpoint's own step (SB3 saves it before storing that step).
         progress_bar: SB3's progress bar (rich).
         tensorboard: Write tensorboard logs to ``out/tb`` (needs ``tensorboard``).
-        eval_seeds: Held-out seeds of the evaluation (not the training seed's).
+        eval_seeds: Held-out seeds of the evaluation (not the training seed's); empty:
+            no evaluation (``evaluation.json`` then holds the training figures only).
 
     Raises:
         TrainingError: Nothing to resume, a config that differs from the resumed run's,
@@ -409,7 +410,7 @@ def train(
     model_path = out / "model.zip"
     model.save(model_path)
     env.close()
-    evaluation = evaluate_agent(spec, model_path, eval_seeds)
+    evaluation = evaluate_agent(spec, model_path, eval_seeds) if eval_seeds else {}
     evaluation.update(timesteps=int(model.num_timesteps), train_seconds=seconds)
     (out / "evaluation.json").write_text(json.dumps(evaluation, indent=2) + "\n")
     return TrainResult(model_path, int(model.num_timesteps), resumed_from, seconds, evaluation)
