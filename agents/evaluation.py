@@ -29,6 +29,7 @@ import dataclasses
 import functools
 import json
 import math
+import re
 import time
 import zipfile
 from collections.abc import Callable, Sequence
@@ -235,6 +236,37 @@ def _cached_agent(path: str) -> Any:
     return load_agent(path)
 
 
+def normalizer_path(model_path: str | Path) -> Path:
+    """Where the observation statistics of an agent lie: ``<stem>_vecnormalize.pkl``.
+
+    A checkpoint ``model_<n>_steps.zip`` of SB3's ``CheckpointCallback`` has its own
+    ``model_vecnormalize_<n>_steps.pkl``.
+    """
+    path = Path(model_path)
+    m = re.fullmatch(r"(.*)_(\d+)_steps", path.stem)
+    if m:
+        return path.with_name(f"{m.group(1)}_vecnormalize_{m.group(2)}_steps.pkl")
+    return path.with_name(f"{path.stem}_vecnormalize.pkl")
+
+
+@functools.lru_cache(maxsize=4)
+def load_normalizer(model_path: str | Path) -> Callable[[np.ndarray], np.ndarray] | None:
+    """The observation normalisation an agent was trained with, or None if it had none.
+
+    Reads the ``VecNormalize`` statistics saved beside the model (:func:`normalizer_path`)
+    and returns ``obs -> clip((obs - mean) / sqrt(var + eps))``, frozen (no updates).
+    """
+    import pickle
+
+    path = normalizer_path(model_path)
+    if not path.is_file():
+        return None
+    with path.open("rb") as fh:
+        vec_normalize = pickle.load(fh)
+    vec_normalize.training = False
+    return vec_normalize.normalize_obs
+
+
 def _policy(policy, env, input_rms, horizon, seed) -> Callable[[Any, float], Any]:
     """``(obs, t) -> action`` for a policy name, ``agent:PATH`` or a factory."""
     if isinstance(policy, str) and policy.startswith("agent:"):
@@ -243,12 +275,15 @@ def _policy(policy, env, input_rms, horizon, seed) -> Callable[[Any, float], Any
                 f"input_rms applies to the named policies, actual value: {input_rms!r}"
             )
         agent = _cached_agent(policy[len("agent:") :])
+        normalize = load_normalizer(policy[len("agent:") :])
         n_agent = agent.observation_space.shape
         n_base = env.env.observation_space.shape
 
         def act(obs, t):
             # an agent trained on the plain env sees the env's own part of the observation
             o = obs[: n_base[0]] if n_agent == n_base else obs
+            if normalize is not None:
+                o = normalize(o)
             return agent.predict(o, deterministic=True)[0]
 
         return act

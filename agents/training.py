@@ -36,13 +36,13 @@ from gymnasium import spaces
 import impulsive_gym.envs  # noqa: F401  (registers the ids)
 from impulsive_gym.envs import ENV_IDS, EstimatorWrapper, ExcitationReward
 
-from .evaluation import SCENARIOS, run_episode, summarize
+from .evaluation import SCENARIOS, load_normalizer, normalizer_path, run_episode, summarize
 
 ALGOS = ("ppo", "sac", "td3")
 TASKS = ("excite", "control")
 HYPERPARAMS = Path(__file__).with_name("hyperparams")
 # Keys of an algorithm section that are not keyword arguments of the algorithm.
-_META = ("n_timesteps", "policy", "n_envs", "action_noise_std")
+_META = ("n_timesteps", "policy", "n_envs", "action_noise_std", "normalize")
 
 
 class TrainingError(ValueError):
@@ -162,6 +162,7 @@ def resolve(
                 raise TrainingError(f"config[{key!r}] must be a mapping, actual value: {section!r}")
         algo_config = _merge(algo_config, user.get("algo", {}))
         task_config = _merge(task_config, user.get("task", {}))
+    _normalize_kwargs(algo_config.get("normalize", False))  # checked before any run
     timesteps = algo_config["n_timesteps"] if timesteps is None else timesteps
     for name, value in (("timesteps", timesteps), ("n_envs", algo_config["n_envs"])):
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
@@ -268,6 +269,20 @@ def make_vec(spec: TrainSpec, seed: int | None = None):
 # --------------------------------------------------------------------------- training
 
 
+def _normalize_kwargs(value: Any) -> dict[str, Any] | None:
+    """``VecNormalize`` arguments from a section's ``normalize`` (RL Zoo: bool or mapping).
+
+    ``true`` normalises the observations only (the rewards are already of order 1).
+    """
+    if value is False or value is None:
+        return None
+    if value is True:
+        return {"norm_obs": True, "norm_reward": False}
+    if isinstance(value, Mapping):
+        return {"norm_obs": True, "norm_reward": False, **value}
+    raise TrainingError(f"normalize must be true, false or a mapping, actual value: {value!r}")
+
+
 def _algo_class(algo: str):
     import stable_baselines3 as sb3
 
@@ -366,6 +381,15 @@ def train(
     out.mkdir(parents=True, exist_ok=True)
     config_path.write_text(yaml.safe_dump(spec.as_dict(), sort_keys=False))
     env = make_vec(spec)
+    norm = _normalize_kwargs(spec.algo_config.get("normalize", False))
+    if norm is not None:
+        from stable_baselines3.common.vec_env import VecNormalize
+
+        if start_path is not None and normalizer_path(start_path).is_file():
+            env = VecNormalize.load(str(normalizer_path(start_path)), env)
+            env.training = True
+        else:
+            env = VecNormalize(env, gamma=float(spec.algo_config.get("gamma", 0.99)), **norm)
     cls = _algo_class(spec.algo)
     kwargs = {k: v for k, v in spec.algo_config.items() if k not in _META}
     if spec.algo == "td3":
@@ -395,6 +419,7 @@ def train(
         save_path=str(ckpt_dir),
         name_prefix="model",
         save_replay_buffer=off_policy,
+        save_vecnormalize=norm is not None,
     )
     start = time.perf_counter()
     remaining = spec.timesteps - model.num_timesteps
@@ -409,6 +434,9 @@ def train(
     seconds = time.perf_counter() - start
     model_path = out / "model.zip"
     model.save(model_path)
+    if norm is not None:
+        env.save(str(normalizer_path(model_path)))
+        load_normalizer.cache_clear()
     env.close()
     evaluation = evaluate_agent(spec, model_path, eval_seeds) if eval_seeds else {}
     evaluation.update(timesteps=int(model.num_timesteps), train_seconds=seconds)
@@ -430,13 +458,15 @@ def evaluate_agent(spec: TrainSpec, model_path: Path, seeds: tuple[int, ...]) ->
     from .evaluation import load_agent
 
     agent = load_agent(model_path)
+    normalize = load_normalizer(model_path)
     returns = []
     for s in seeds:
         env = make_env(spec)
         obs, _ = env.reset(seed=s)
         total, done = 0.0, False
         while not done:
-            action = agent.predict(obs, deterministic=True)[0]
+            o = obs if normalize is None else normalize(obs)
+            action = agent.predict(o, deterministic=True)[0]
             obs, reward, terminated, truncated, _ = env.step(action)
             total += float(reward)
             done = terminated or truncated

@@ -7,7 +7,7 @@ import pytest
 import yaml
 from click.testing import CliRunner
 
-from impulsive_gym.agents.evaluation import load_agent
+from impulsive_gym.agents.evaluation import load_agent, load_normalizer, normalizer_path
 from impulsive_gym.agents.training import (
     TrainingError,
     _checkpoints,
@@ -46,11 +46,15 @@ def test_64_step_training_saves_a_model_that_loads_and_predicts_the_same(tmp_pat
 
     trained = getattr(sb3, algo.upper()).load(tmp_path / "model.zip", device="cpu")
     loaded = load_agent(tmp_path / "model.zip")
+    normalize = load_normalizer(tmp_path / "model.zip")  # the shipped configs normalise
+    assert normalize is not None and (tmp_path / "model_vecnormalize.pkl").is_file()
     env = make_env(spec)
     obs, _ = env.reset(seed=3)
     for _ in range(10):
-        a = trained.predict(obs, deterministic=True)[0]
-        np.testing.assert_array_equal(a, loaded.predict(obs, deterministic=True)[0])
+        o = normalize(obs)
+        assert np.all(np.abs(o) <= 10.0)  # VecNormalize's clip
+        a = trained.predict(o, deterministic=True)[0]
+        np.testing.assert_array_equal(a, loaded.predict(o, deterministic=True)[0])
         obs, *_ = env.step(a)
 
 
@@ -69,6 +73,11 @@ def test_resume_continues_a_checkpointed_run(tmp_path, algo):
     )
     assert second.resumed_from == 64 and second.timesteps == 128
     assert _checkpoints(tmp_path / "checkpoints")[-1][0] == 128
+    # the observation statistics continued from the checkpoint's (64 + 64 samples)
+    import pickle
+
+    stats = pickle.loads(normalizer_path(tmp_path / "model.zip").read_bytes())
+    assert stats.obs_rms.count > 120
     model = load_agent(tmp_path / "model.zip")
     assert model.num_timesteps == 128
     if algo == "sac":
@@ -124,6 +133,7 @@ def test_excite_without_estimates_hides_them_from_the_agent():
         ({"config": {"algo": 3}}, "3"),
         ({"timesteps": 0}, "timesteps"),
         ({"checkpoint_freq": 0}, "checkpoint_freq"),
+        ({"config": {"algo": {"normalize": "yes"}}}, "normalize"),
     ],
 )
 def test_bad_requests_name_the_value(kwargs, match):

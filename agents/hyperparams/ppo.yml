@@ -3,6 +3,7 @@
 default: &default
   n_timesteps: 50000
   policy: MlpPolicy
+  normalize: true  # VecNormalize, observations only (the estimates span decades)
   n_envs: 4
   n_steps: 256
   batch_size: 64

@@ -3,6 +3,7 @@
 default: &default
   n_timesteps: 30000
   policy: MlpPolicy
+  normalize: true  # VecNormalize, observations only (the estimates span decades)
   n_envs: 1
   learning_rate: 3.0e-4
   buffer_size: 100000

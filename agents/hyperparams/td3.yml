@@ -3,6 +3,7 @@
 default: &default
   n_timesteps: 30000
   policy: MlpPolicy
+  normalize: true  # VecNormalize, observations only (the estimates span decades)
   n_envs: 1
   learning_rate: 1.0e-3
   buffer_size: 100000
