@@ -11,9 +11,10 @@ from impulsive_gym.envs import ENVS
 def list_cmd() -> None:
     """List the registered env ids, their backends and what they simulate."""
     width = max(len(info.id) for info in ENVS)
-    click.echo(f"{'id':<{width}}  {'backends':<10}  {'steps':>5}  description")
+    b_width = max(len("backends"), *(len(",".join(info.backends)) for info in ENVS))
+    click.echo(f"{'id':<{width}}  {'backends':<{b_width}}  {'steps':>5}  description")
     for info in ENVS:
         click.echo(
-            f"{info.id:<{width}}  {','.join(info.backends):<10}  "
+            f"{info.id:<{width}}  {','.join(info.backends):<{b_width}}  "
             f"{info.max_episode_steps:>5}  {info.description}"
         )

@@ -20,9 +20,14 @@ def invoke(*args):
 def test_list_shows_every_id_with_its_backends():
     result = invoke("list")
     assert result.exit_code == 0
+    lines = result.output.splitlines()
     for env_id in ENV_IDS:
-        assert env_id in result.output
-    assert "analytic" in result.output
+        row = next(line for line in lines if line.startswith(env_id + " "))
+        backends = "analytic" if "Thermostat" in env_id else "analytic,pymunk"
+        assert row.split()[1] == backends
+    # the columns line up: every row's step count starts where the header's does
+    start = lines[0].index("steps")
+    assert all(line[start : start + 5].strip().isdigit() for line in lines[1:])
 
 
 def read_csv(path):
