@@ -2,7 +2,9 @@
 
 Importing this package registers the ids ``impulsive/Thermostat-v0``,
 ``impulsive/BouncingBall-v0``, ``impulsive/RockingBlock-v0`` and
-``impulsive/FrictionPendulum-v0``. The env classes load on first use.
+``impulsive/FrictionPendulum-v0``. The env classes load on first use. The three
+mechanical plants also run on pymunk physics with ``backend="pymunk"``
+(:mod:`.pymunk_sims`, imported only then).
 """
 
 from __future__ import annotations
