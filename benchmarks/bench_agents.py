@@ -10,7 +10,9 @@
 
 Writes ``results/agents/{excite,control}.md``, the plots and the models
 (``results/agents/models/...``; ``impulsive-gym evaluate --policy agent:PATH`` takes
-them). Run: ``python benchmarks/bench_agents.py [--timesteps N] [--plants ...]``.
+them). Run: ``python benchmarks/bench_agents.py [--excite-algo sac]
+[--excite-timesteps 30000] [--control-algo ppo] [--control-timesteps 100000]
+[--excite ID ...] [--control ID ...]``.
 """
 
 from __future__ import annotations
@@ -45,7 +47,7 @@ def excite(env_id: str, algo: str, timesteps: int, out: Path, seed: int) -> list
     result = train(spec, folder, eval_seeds=())
     agent = [run_episode(env_id, f"agent:{result.model_path}", seed=s) for s in EVAL_SEEDS]
     rms = float(np.median([r.input_rms for r in agent]))
-    rows = summarize(agent)
+    rows = [_row(agent)]
     rows[0]["policy"] = f"learned {algo} ({timesteps} steps, {result.seconds:.0f} s)"
     for name in POLICIES:
         if name == "zero":
@@ -55,8 +57,20 @@ def excite(env_id: str, algo: str, timesteps: int, out: Path, seed: int) -> list
         except ValueError as exc:  # e.g. a peak the actuator would clip at this RMS
             print(f"{name} at RMS {rms:.3g}: {exc}", flush=True)
             continue
-        rows += summarize(runs)
+        rows.append(_row(runs))
     return rows
+
+
+def _row(results) -> dict:
+    """The summary row of one policy, with the median time to 2 % counting "never" as inf.
+
+    (``summarize`` leaves "never" out of its median and counts it in ``converged``; a
+    policy that converges more often can then show a later median.)
+    """
+    row = summarize(results)[0]
+    times = [r.time_to_2pct if math.isfinite(r.time_to_2pct) else math.inf for r in results]
+    row["t2_never_inf"] = float(np.median(times))
+    return row
 
 
 def control(env_id: str, algo: str, timesteps: int, out: Path, seeds: tuple[int, ...]):
@@ -102,13 +116,15 @@ def write_excite(rows: list[dict], path: Path, timesteps: int) -> None:
         "",
         f"Medians over the held-out seeds {list(EVAL_SEEDS)}; the scenario's higher noise.",
         "",
-        "| plant | policy | input RMS | t to 2 % [s] | within 2 % | stage 1 | refined |",
-        "|-------|--------|-----------|--------------|------------|---------|---------|",
+        "| plant | policy | input RMS | t to 2 % [s] (never = inf) | within 2 % | stage 1 "
+        "| refined |",
+        "|-------|--------|-----------|----------------------------|------------|---------"
+        "|---------|",
     ]
     for r in rows:
         lines.append(
             f"| {short(r['env_id'])} | {r['policy']} | {_fmt(r['input_rms'])} "
-            f"| {_fmt(r['time_to_2pct'])} | {r['converged']}/{r['episodes']} "
+            f"| {_fmt(r['t2_never_inf'])} | {r['converged']}/{r['episodes']} "
             f"| {_fmt(r['error_stage1'], True)} | {_fmt(r['error_refined'], True)} |"
         )
     path.write_text("\n".join(lines) + "\n")
@@ -178,8 +194,10 @@ def plot(excite_rows: list[dict], control_rows: list[dict], out: Path) -> None:
 def main() -> None:
     """Run both comparisons and write the tables and plots."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--algo", default="ppo")
-    parser.add_argument("--timesteps", type=int, default=50_000)
+    parser.add_argument("--excite-algo", default="sac")
+    parser.add_argument("--excite-timesteps", type=int, default=30_000)
+    parser.add_argument("--control-algo", default="ppo")
+    parser.add_argument("--control-timesteps", type=int, default=100_000)
     parser.add_argument("--excite", nargs="*", default=list(EXCITE_PLANTS))
     parser.add_argument("--control", nargs="*", default=list(CONTROL_PLANTS))
     parser.add_argument("--train-seeds", type=int, default=3, help="control: seeds per agent")
@@ -189,15 +207,15 @@ def main() -> None:
     start = time.perf_counter()
     excite_rows = []
     for env_id in args.excite:
-        excite_rows += excite(env_id, args.algo, args.timesteps, args.out, seed=0)
+        excite_rows += excite(env_id, args.excite_algo, args.excite_timesteps, args.out, seed=0)
         print(f"excite {env_id} done ({time.perf_counter() - start:.0f} s)", flush=True)
     control_rows = []
     for env_id in args.control:
         seeds = tuple(range(args.train_seeds))
-        control_rows += control(env_id, args.algo, args.timesteps, args.out, seeds)
+        control_rows += control(env_id, args.control_algo, args.control_timesteps, args.out, seeds)
         print(f"control {env_id} done ({time.perf_counter() - start:.0f} s)", flush=True)
-    write_excite(excite_rows, args.out / "excite.md", args.timesteps)
-    write_control(control_rows, args.out / "control.md", args.timesteps)
+    write_excite(excite_rows, args.out / "excite.md", args.excite_timesteps)
+    write_control(control_rows, args.out / "control.md", args.control_timesteps)
     (args.out / "rows.json").write_text(
         json.dumps({"excite": excite_rows, "control": control_rows}, indent=2, default=str)
     )
