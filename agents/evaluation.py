@@ -173,6 +173,18 @@ class EpisodeResult:
         return out
 
 
+def settle_time(t: np.ndarray, rel_error: np.ndarray, band: float = STAY_WITHIN) -> float:
+    """First time [s] after which ``rel_error`` stays within ``band`` for good.
+
+    A NaN counts as outside the band; ``inf`` if the record ends outside it (or is empty).
+    """
+    bad = ~(np.asarray(rel_error) <= band)
+    if not len(bad) or bad[-1]:
+        return math.inf
+    idx = np.flatnonzero(bad)
+    return float(t[idx[-1] + 1]) if len(idx) else float(t[0])
+
+
 def relative_error(estimate: dict[str, float], truth: dict[str, float]) -> float:
     """``max_p |estimate_p / truth_p - 1|`` (NaN if any estimate is missing or not finite)."""
     errs = []
@@ -406,13 +418,10 @@ def run_episode(
     # The trace's sample k is the estimate after step k + 1 (one sample behind with an input).
     with np.errstate(invalid="ignore", divide="ignore"):
         rel = np.max(np.abs(trace / np.array([truth[k] for k in names]) - 1.0), axis=1, initial=0.0)
-    bad = ~(rel <= STAY_WITHIN)
     t_trace = t[1 : len(trace) + 1]
-    if len(bad) and not bad[-1]:
-        last_bad = np.flatnonzero(bad)
-        time_to = float(t_trace[last_bad[-1] + 1]) if len(last_bad) else float(t_trace[0])
-    else:
-        time_to = math.nan
+    time_to = settle_time(t_trace, rel)
+    if math.isinf(time_to):
+        time_to = math.nan  # never: the summaries count these
     discrete = isinstance(base.action_space, gym.spaces.Discrete)
     uu = np.asarray(us)
     energy = float(dt * np.count_nonzero(uu)) if discrete else float(np.sum(uu**2) * dt)

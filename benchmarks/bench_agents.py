@@ -32,7 +32,6 @@ from impulsive_gym.agents.training import resolve, train
 EXCITE_PLANTS = ("impulsive/FrictionPendulum-v0", "impulsive/BouncingBall-v0")
 CONTROL_PLANTS = ("impulsive/RockingBlock-v0", "impulsive/BouncingBall-v0")
 EVAL_SEEDS = tuple(range(1000, 1005))
-METRICS = ("time_to_2pct", "error_stage1", "error_refined")
 
 
 def short(env_id: str) -> str:

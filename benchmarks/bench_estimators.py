@@ -22,6 +22,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from impulsive_gym.agents.evaluation import settle_time
 from impulsive_gym.envs.rollout import rollout
 from impulsive_gym.estimators import identify, make_estimator
 
@@ -96,11 +97,7 @@ def simulate(
 
 def time_to_2pct(t: np.ndarray, est: np.ndarray, truth: float) -> float:
     """First time after which the running estimate stays within 2 % of the truth [s]."""
-    bad = ~(np.abs(est / truth - 1) <= 0.02)
-    if bad[-1]:
-        return math.inf
-    idx = np.flatnonzero(bad)
-    return float(t[idx[-1] + 1]) if len(idx) else float(t[0])
+    return settle_time(t, np.abs(est / truth - 1))
 
 
 # The a-priori lower bound on the dwell time given to the estimator [s], from the records:

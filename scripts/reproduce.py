@@ -28,6 +28,7 @@ from pathlib import Path
 import click
 import numpy as np
 
+from impulsive_gym.agents.evaluation import settle_time
 from impulsive_gym.envs.rollout import rollout
 from impulsive_gym.estimators import (
     AnnihilationEstimator,
@@ -96,11 +97,7 @@ class Outcome:
 
 
 def _time_to_2pct(t: np.ndarray, est: np.ndarray, truth: float) -> float:
-    bad = ~(np.abs(est / truth - 1) <= 0.02)
-    if bad[-1]:
-        return math.inf
-    idx = np.flatnonzero(bad)
-    return float(t[idx[-1] + 1]) if len(idx) else float(t[0])
+    return settle_time(t, np.abs(est / truth - 1))
 
 
 def _noise(rng: np.random.Generator, y: np.ndarray, level: float, kind: str) -> np.ndarray:
