@@ -23,7 +23,7 @@ from typing import NamedTuple
 import numpy as np
 
 from impulsive_gym.agents.evaluation import settle_time
-from impulsive_gym.envs.rollout import rollout
+from impulsive_gym.envs.rollout import relative_noise, rollout
 from impulsive_gym.estimators import identify, make_estimator
 
 
@@ -125,14 +125,7 @@ def main() -> None:
         errors, times = [], []
         for seed in range(args.seeds):
             t, y, u = simulate(model, seed)
-            scale = level * np.max(np.abs(y))
-            std = scale if kind == "gaussian" else scale / math.sqrt(3)
-            rng = np.random.default_rng(seed)
-            noise = (
-                rng.normal(0, std, len(y))
-                if kind == "gaussian"
-                else rng.uniform(-scale, scale, len(y))
-            )
+            noise = relative_noise(np.random.default_rng(seed), y, level, kind)
             r = make_estimator(model, dt, dwell=dwell).run(t, y + noise, u, every=5)
             errors.append(abs(r.final.params[name] / truth - 1))
             times.append(time_to_2pct(t, r.params[name], truth))

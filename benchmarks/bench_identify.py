@@ -28,7 +28,7 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(__file__))
 import bench_estimators as be
 
-from impulsive_gym.envs.rollout import rollout
+from impulsive_gym.envs.rollout import relative_noise, rollout
 from impulsive_gym.estimators import identify
 from impulsive_gym.estimators.presets import DESIGN, design, model_description
 from impulsive_gym.estimators.refine import crlb, naive_fit, oracle_fit
@@ -74,12 +74,7 @@ def one(task):
     t, y, u, true = record(model, dt, seed)
     scale = case.level * np.max(np.abs(y))
     std = scale if case.noise == "gaussian" else scale / math.sqrt(3)
-    rng = np.random.default_rng(seed)
-    noise = (
-        rng.normal(0, std, len(y))
-        if case.noise == "gaussian"
-        else rng.uniform(-scale, scale, len(y))
-    )
+    noise = relative_noise(np.random.default_rng(seed), y, case.level, case.noise)
     dwell = be.DWELL[model]
     seg = segment_model(model)
     name = case.name

@@ -85,3 +85,24 @@ def rollout(
     params = base.params.as_dict()
     env.close()
     return Record(t_arr, np.array(y), np.array(y_true), np.array(u, float), times, params)
+
+
+def relative_noise(rng: np.random.Generator, y: np.ndarray, level: float, kind: str) -> np.ndarray:
+    """Measurement noise at the seed paper's levels, relative to the record's ``max|y|``.
+
+    Args:
+        rng: The generator to draw from.
+        y: The noise-free record.
+        level: ``s = level * max|y|`` is the std (Gaussian) or the half-width (uniform, the
+            seed's "+/- 4 % max(y)").
+        kind: ``"gaussian"`` or ``"uniform"``.
+
+    Returns:
+        The noise samples, shape of ``y``.
+    """
+    scale = level * np.max(np.abs(y))
+    if kind == "gaussian":
+        return rng.normal(0.0, scale, len(y))
+    if kind == "uniform":
+        return rng.uniform(-scale, scale, len(y))
+    raise ValueError(f"kind must be 'gaussian' or 'uniform', actual value: {kind!r}")

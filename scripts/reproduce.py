@@ -29,7 +29,7 @@ import click
 import numpy as np
 
 from impulsive_gym.agents.evaluation import settle_time
-from impulsive_gym.envs.rollout import rollout
+from impulsive_gym.envs.rollout import relative_noise, rollout
 from impulsive_gym.estimators import (
     AnnihilationEstimator,
     BSplineFilter,
@@ -98,14 +98,6 @@ class Outcome:
 
 def _time_to_2pct(t: np.ndarray, est: np.ndarray, truth: float) -> float:
     return settle_time(t, np.abs(est / truth - 1))
-
-
-def _noise(rng: np.random.Generator, y: np.ndarray, level: float, kind: str) -> np.ndarray:
-    """Noise of ``level * max|y|``: the std (Gaussian) or the half-width (uniform)."""
-    scale = level * np.max(np.abs(y))
-    if kind == "gaussian":
-        return rng.normal(0.0, scale, len(y))
-    return rng.uniform(-scale, scale, len(y))
 
 
 def _units(base: str, power: int) -> str:
@@ -181,7 +173,7 @@ def figures_thermostat(out: Path, plt, rng_seed: int, refine: bool) -> list[Outc
     fig7, ax7 = plt.subplots(1, 2, figsize=(12, 3.8), sharey=True)
     for col, (title, b, kind) in enumerate(settings):
         t, y_true = thermostat_record(b, duration)
-        y = y_true + _noise(np.random.default_rng(rng_seed), y_true, 0.03, "gaussian")
+        y = y_true + relative_noise(np.random.default_rng(rng_seed), y_true, 0.03, "gaussian")
         if kind == "seed":
             model = model_description("thermostat")
             est = AnnihilationEstimator(model, seed_thermostat_config(), DT)
@@ -284,7 +276,7 @@ def figures_ball(out: Path, plt, rng_seed: int, refine: bool) -> list[Outcome]:
     dwell = 0.9  # [s], flights are >= 0.93 s during the 9 s record
     rec = rollout("impulsive/BouncingBall-v0", 9.0, seed=0, options={"y0": 10.0}, dt=DT)
     t, y_true, u = rec.t, rec.y_true, rec.u
-    y = y_true + _noise(np.random.default_rng(rng_seed), y_true, 0.03, "gaussian")
+    y = y_true + relative_noise(np.random.default_rng(rng_seed), y_true, 0.03, "gaussian")
     est = make_estimator("bouncing-ball", DT, dwell=dwell)
     Q = _pencil(est, t, y, u)
     config = est.core.config
@@ -474,7 +466,7 @@ def figures_pendulum(out: Path, plt, rng_seed: int, refine: bool) -> list[Outcom
     t, y_true, u = rec.t, rec.y_true, rec.u
     outcomes = []
     for figure, level in (("5", 0.04), ("6", 0.01)):
-        y = y_true + _noise(np.random.default_rng(rng_seed), y_true, level, "uniform")
+        y = y_true + relative_noise(np.random.default_rng(rng_seed), y_true, level, "uniform")
         est = make_estimator("friction-pendulum", DT, dwell=dwell)
         r = est.run(t, y, u)
         refined = (

@@ -295,3 +295,15 @@ def test_rollout_returns_the_episode_as_arrays():
         rollout("impulsive/Thermostat-v0", 1.0, input_fn=lambda t: 1.0)
     with pytest.raises(ValueError, match="duration"):
         rollout("impulsive/BouncingBall-v0", -1.0)
+
+
+def test_relative_noise_has_the_seed_papers_scale():
+    from impulsive_gym.envs.rollout import relative_noise
+
+    y = np.concatenate([np.zeros(50_000), [-2.0], np.ones(49_999)])  # max|y| = 2
+    gauss = relative_noise(np.random.default_rng(0), y, 0.03, "gaussian")
+    assert np.std(gauss) == pytest.approx(0.06, rel=0.02)
+    unif = relative_noise(np.random.default_rng(0), y, 0.04, "uniform")
+    assert np.max(np.abs(unif)) <= 0.08 and np.max(np.abs(unif)) > 0.0799
+    with pytest.raises(ValueError, match="pink"):
+        relative_noise(np.random.default_rng(0), y, 0.03, "pink")
