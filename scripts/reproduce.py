@@ -107,6 +107,19 @@ def _units(base: str, power: int) -> str:
     return f"{base} s" if power == 1 else f"{base} s^{power}"
 
 
+def _estimate_axes(ax, truth, name, unit, ylim, title, refined=None) -> None:
+    """Finish an estimate-over-time panel: the refined value, the truth, limits, labels."""
+    if refined is not None:
+        ax.axhline(refined, color="C3", ls="-.", lw=1, label=f"refined (stage 2) {refined:.4f}")
+    ax.axhline(truth, color="k", ls="--", lw=1, label=f"true {name} = {truth:g}")
+    ax.set_ylim(*ylim)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel(f"{name} [{unit}]")
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+
+
 def _plt():
     import matplotlib
 
@@ -225,15 +238,8 @@ def figures_thermostat(out: Path, plt, rng_seed: int, refine: bool) -> list[Outc
             refined = identify("thermostat", t, y, dwell=2.0).params["a"]
         ax = ax7[col]
         ax.plot(t, r.params["a"], lw=1.2, label="running estimate (eq. 41-42)")
-        ax.axhline(A_TRUE, color="k", ls="--", lw=1, label=f"true a = {A_TRUE}")
-        if refined is not None:
-            ax.axhline(refined, color="C3", lw=1, ls="-.", label=f"refined (stage 2) {refined:.4f}")
-        ax.set_ylim(0, 2 * A_TRUE)
-        ax.set_xlabel("t [s]")
-        ax.set_ylabel("a [1/s]")
-        ax.set_title(f"{title}\nfinal {r.final.params['a']:.4f}", fontsize=9)
-        ax.legend(fontsize=8)
-        ax.grid(alpha=0.3)
+        heading = f"{title}\nfinal {r.final.params['a']:.4f}"
+        _estimate_axes(ax, A_TRUE, "a", "1/s", (0, 2 * A_TRUE), heading, refined)
         label = "seed (b = 5, 6.3 s filter)" if kind == "seed" else "corrected (b = 6.5, preset)"
         outcomes.append(
             Outcome(
@@ -341,18 +347,9 @@ def figures_ball(out: Path, plt, rng_seed: int, refine: bool) -> list[Outcome]:
     refined = identify("bouncing-ball", t, y, u, dwell=dwell).params["g"] if refine else None
     ax = ax4[2]
     ax.plot(t, r.params["g"], lw=1.2, label="running estimate (stage 1)")
-    ax.axhline(BALL_TRUTH, color="k", ls="--", lw=1, label=f"true g = {BALL_TRUTH}")
-    if refined is not None:
-        ax.axhline(refined, color="C3", ls="-.", lw=1, label=f"refined (stage 2) {refined:.4f}")
-    ax.set_ylim(0.5 * BALL_TRUTH, 1.5 * BALL_TRUTH)
-    ax.set_xlabel("t [s]")
-    ax.set_ylabel("g [m/s^2]")
-    ax.set_title(
-        "estimate of g (the seed's 'mass': the coefficient\nof the constant term of eq. 30)",
-        fontsize=9,
-    )
-    ax.legend(fontsize=8)
-    ax.grid(alpha=0.3)
+    title = "estimate of g (the seed's 'mass': the coefficient\nof the constant term of eq. 30)"
+    ylim = (0.5 * BALL_TRUTH, 1.5 * BALL_TRUTH)
+    _estimate_axes(ax, BALL_TRUTH, "g", "m/s^2", ylim, title, refined)
     fig4.suptitle("Figure 4: filters and modulating functions, and the estimate (3 % noise)")
     fig4.tight_layout()
     fig4.savefig(out / "fig4_ball_estimate.png", dpi=100)
@@ -525,11 +522,8 @@ def figures_pendulum(out: Path, plt, rng_seed: int, refine: bool) -> list[Outcom
             ax.plot(
                 t, r.params["a0"], lw=1.2, label=f"running estimate (stage 1), final {final:.4f}"
             )
-            if refined is not None:
-                ax.axhline(
-                    refined, color="C3", ls="-.", lw=1, label=f"refined (stage 2) {refined:.4f}"
-                )
-            ax.set_title("corrected: the model derived from eq. (37), preset filters", fontsize=9)
+            title = "corrected: the model derived from eq. (37), preset filters"
+            _estimate_axes(ax, A0_TRUE, "a0", "1/s^2", (-0.1, 0.4), title, refined)
             ax = axes[2]
             ax.plot(
                 t,
@@ -545,14 +539,8 @@ def figures_pendulum(out: Path, plt, rng_seed: int, refine: bool) -> list[Outcom
                 color="C4",
                 label=f"eq. (38) derived anew, final {derived_final:.4f}",
             )
-            ax.set_title("seed's filters and functions (T = 8 s): printed vs derived", fontsize=9)
-            for ax in axes[1:]:
-                ax.axhline(A0_TRUE, color="k", ls="--", lw=1, label=f"true a0 = {A0_TRUE}")
-                ax.set_ylim(-0.1, 0.4)
-                ax.set_xlabel("t [s]")
-                ax.set_ylabel("a0 [1/s^2]")
-                ax.legend(fontsize=8)
-                ax.grid(alpha=0.3)
+            title = "seed's filters and functions (T = 8 s): printed vs derived"
+            _estimate_axes(ax, A0_TRUE, "a0", "1/s^2", (-0.1, 0.4), title)
             fig.suptitle("Figure 5: pendulum trajectories and the estimate of a0 (+-4 % noise)")
             fig.tight_layout()
             fig.savefig(out / "fig5_pendulum_a0.png", dpi=100)
@@ -598,17 +586,8 @@ def figures_pendulum(out: Path, plt, rng_seed: int, refine: bool) -> list[Outcom
             ax.plot(
                 t, r.params["a0"], lw=1.2, label=f"running estimate (stage 1), final {final:.4f}"
             )
-            if refined is not None:
-                ax.axhline(
-                    refined, color="C3", ls="-.", lw=1, label=f"refined (stage 2) {refined:.4f}"
-                )
-            ax.axhline(A0_TRUE, color="k", ls="--", lw=1, label=f"true a0 = {A0_TRUE}")
-            ax.set_ylim(0.1, 0.3)
-            ax.set_xlabel("t [s]")
-            ax.set_ylabel("a0 [1/s^2]")
-            ax.set_title("corrected model, preset filters", fontsize=9)
-            ax.legend(fontsize=8)
-            ax.grid(alpha=0.3)
+            title = "corrected model, preset filters"
+            _estimate_axes(ax, A0_TRUE, "a0", "1/s^2", (0.1, 0.3), title, refined)
             fig.suptitle("Figure 6: normalised eigenvector and the estimate of a0 (+-1 % noise)")
             fig.tight_layout()
             fig.savefig(out / "fig6_pendulum_eigenvector.png", dpi=100)
