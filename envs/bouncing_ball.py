@@ -237,16 +237,26 @@ class BouncingBallEnv(ForcedPlantEnv):
 
     # ------------------------------------------------------------------ rendering
 
-    def _draw(self, surf: Any, pygame: Any) -> None:
-        width, height = self.screen_size
-        floor_px = height - 40
+    def _view(self) -> tuple[float, int]:
+        """The frame's scale [px/m] and the floor's row [px] (the apex and target fit)."""
+        floor_px = self.screen_size[1] - 40
         top_m = max(2.0 * self.h_target, self.y + 0.2, 2.0)
-        scale = (floor_px - 20) / top_m  # [px/m]
-        radius = 12
+        return (floor_px - 20) / top_m, floor_px
+
+    def _draw_ground(self, surf: Any, pygame: Any) -> None:
+        """The floor and the dashed target height (both backends draw them)."""
+        width = self.screen_size[0]
+        scale, floor_px = self._view()
         pygame.draw.line(surf, (60, 60, 60), (0, floor_px), (width, floor_px), 3)
         target_px = int(floor_px - self.h_target * scale)
         for x in range(0, width, 16):
             pygame.draw.line(surf, (120, 170, 120), (x, target_px), (x + 8, target_px), 1)
+
+    def _draw(self, surf: Any, pygame: Any) -> None:
+        width, _ = self.screen_size
+        scale, floor_px = self._view()
+        radius = 12
+        self._draw_ground(surf, pygame)
         cx, cy = width // 2, int(floor_px - self.y * scale - radius)
         pygame.draw.circle(surf, (204, 77, 77), (cx, cy), radius)
         u = 0.0 if self.last_action is None else float(self.last_action)

@@ -175,24 +175,15 @@ class BallSim(PymunkSim):
         env.y, env.v = body.position.y - self.radius, body.velocity.y
         return env._reward(u), False
 
-    def _scale(self) -> tuple[float, float]:
-        env = self.env
-        floor_px = env.screen_size[1] - 40
-        top_m = max(2.0 * env.h_target, env.y + 0.2, 2.0)
-        return (floor_px - 20) / top_m, floor_px
-
     def _transform(self) -> pymunk.Transform:
-        scale, floor_px = self._scale()
+        scale, floor_px = self.env._view()
         return _world_transform(scale, self.env.screen_size[0] / 2, floor_px)
 
     def _overlay(self, surf: Any, pygame: Any) -> None:
         env = self.env
         width = env.screen_size[0]
-        scale, floor_px = self._scale()
-        pygame.draw.line(surf, (60, 60, 60), (0, floor_px), (width, floor_px), 3)
-        target_px = round(floor_px - env.h_target * scale)
-        for x in range(0, width, 16):
-            pygame.draw.line(surf, (120, 170, 120), (x, target_px), (x + 8, target_px), 1)
+        scale, floor_px = env._view()
+        env._draw_ground(surf, pygame)
         centre_px = floor_px - (env.y + self.radius) * scale
         self._input_arrow(surf, pygame, (width / 2 + 30, centre_px), vertical=True)
 
