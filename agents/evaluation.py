@@ -173,6 +173,21 @@ class EpisodeResult:
         return out
 
 
+def write_json(path: Path, data: Any) -> None:
+    """JSON with NaN/inf written as null."""
+
+    def clean(x: Any) -> Any:
+        if isinstance(x, float) and not math.isfinite(x):
+            return None
+        if isinstance(x, dict):
+            return {k: clean(v) for k, v in x.items()}
+        if isinstance(x, list | tuple):
+            return [clean(v) for v in x]
+        return x
+
+    Path(path).write_text(json.dumps(clean(data), indent=2) + "\n")
+
+
 def settle_time(t: np.ndarray, rel_error: np.ndarray, band: float = STAY_WITHIN) -> float:
     """First time [s] after which ``rel_error`` stays within ``band`` for good.
 

@@ -22,8 +22,6 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import json
-import math
 import re
 from collections.abc import Mapping
 from pathlib import Path
@@ -36,7 +34,14 @@ from gymnasium import spaces
 import impulsive_gym.envs  # noqa: F401  (registers the ids)
 from impulsive_gym.envs import ENV_IDS, EstimatorWrapper, ExcitationReward
 
-from .evaluation import SCENARIOS, load_normalizer, normalizer_path, run_episode, summarize
+from .evaluation import (
+    SCENARIOS,
+    load_normalizer,
+    normalizer_path,
+    run_episode,
+    summarize,
+    write_json,
+)
 
 ALGOS = ("ppo", "sac", "td3")
 TASKS = ("excite", "control")
@@ -440,7 +445,7 @@ def train(
     env.close()
     evaluation = evaluate_agent(spec, model_path, eval_seeds) if eval_seeds else {}
     evaluation.update(timesteps=int(model.num_timesteps), train_seconds=seconds)
-    (out / "evaluation.json").write_text(json.dumps(evaluation, indent=2) + "\n")
+    write_json(out / "evaluation.json", evaluation)
     return TrainResult(model_path, int(model.num_timesteps), resumed_from, seconds, evaluation)
 
 
@@ -454,7 +459,7 @@ def evaluate_agent(spec: TrainSpec, model_path: Path, seeds: tuple[int, ...]) ->
     if spec.task == "excite":
         results = [run_episode(spec.env_id, f"agent:{model_path}", seed=s) for s in seeds]
         row = summarize(results)[0]
-        return {"task": "excite", "seeds": list(seeds), **_plain(row)}
+        return {"task": "excite", "seeds": list(seeds), **row}
     from .evaluation import load_agent
 
     agent = load_agent(model_path)
@@ -479,14 +484,3 @@ def evaluate_agent(spec: TrainSpec, model_path: Path, seeds: tuple[int, ...]) ->
         "mean_return": float(np.mean(returns)),
         "std_return": float(np.std(returns)),
     }
-
-
-def _plain(row: Mapping[str, Any]) -> dict[str, Any]:
-    out = {}
-    for key, value in row.items():
-        if isinstance(value, np.generic):
-            value = value.item()
-        if isinstance(value, float) and not math.isfinite(value):
-            value = None
-        out[key] = value
-    return out

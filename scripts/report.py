@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import csv
-import json
 import math
 import os
 from collections.abc import Sequence
@@ -16,7 +15,13 @@ import numpy as np
 from tabulate import tabulate
 from tqdm import tqdm
 
-from impulsive_gym.agents.evaluation import EpisodeResult, check_episode, run_episode, summarize
+from impulsive_gym.agents.evaluation import (
+    EpisodeResult,
+    check_episode,
+    run_episode,
+    summarize,
+    write_json,
+)
 
 
 def episode_options(f):
@@ -144,21 +149,6 @@ def _cell(v: Any) -> Any:
     if isinstance(v, float):
         return repr(v)  # every digit: the same seed gives the same bytes
     return v
-
-
-def write_json(path: Path, data: Any) -> None:
-    """JSON with NaN/inf written as null."""
-
-    def clean(x: Any) -> Any:
-        if isinstance(x, float) and not math.isfinite(x):
-            return None
-        if isinstance(x, dict):
-            return {k: clean(v) for k, v in x.items()}
-        if isinstance(x, list | tuple):
-            return [clean(v) for v in x]
-        return x
-
-    path.write_text(json.dumps(clean(data), indent=2) + "\n")
 
 
 # ----------------------------------------------------------------------- tables

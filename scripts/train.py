@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import click
@@ -109,4 +108,4 @@ def train_cmd(
         f"{env_id} {algo} {task} ({'with' if estimates else 'without'} estimates): "
         f"{result.timesteps} steps{start} in {result.seconds:.0f} s -> {result.model_path}"
     )
-    click.echo(json.dumps(result.evaluation, indent=2))
+    click.echo((out / "evaluation.json").read_text().rstrip("\n"))
