@@ -29,6 +29,7 @@ import dataclasses
 import functools
 import json
 import math
+import os
 import re
 import time
 import zipfile
@@ -258,9 +259,22 @@ def _refine(base, t, y, u, dwell) -> tuple[dict[str, float], dict[str, float]]:
     return refined, naive
 
 
+def _stamp(path: str | Path) -> int:
+    """The file's modification time [ns] (-1 if missing): a cache key that a rewrite changes."""
+    try:
+        return os.stat(path).st_mtime_ns
+    except OSError:
+        return -1
+
+
 @functools.lru_cache(maxsize=4)
-def _cached_agent(path: str) -> Any:
+def _agent_at(path: str, stamp: int) -> Any:
     return load_agent(path)
+
+
+def _cached_agent(path: str) -> Any:
+    """:func:`load_agent`, loaded once per file version (a retrained model is reloaded)."""
+    return _agent_at(path, _stamp(path))
 
 
 def normalizer_path(model_path: str | Path) -> Path:
@@ -276,7 +290,6 @@ def normalizer_path(model_path: str | Path) -> Path:
     return path.with_name(f"{path.stem}_vecnormalize.pkl")
 
 
-@functools.lru_cache(maxsize=4)
 def load_normalizer(model_path: str | Path) -> Callable[[np.ndarray], np.ndarray] | None:
     """The observation normalisation an agent was trained with, or None if it had none.
 
@@ -294,6 +307,16 @@ def load_normalizer(model_path: str | Path) -> Callable[[np.ndarray], np.ndarray
     return vec_normalize.normalize_obs
 
 
+@functools.lru_cache(maxsize=4)
+def _normalizer_at(model_path: str, stamp: int) -> Callable[[np.ndarray], np.ndarray] | None:
+    return load_normalizer(model_path)
+
+
+def _cached_normalizer(model_path: str) -> Callable[[np.ndarray], np.ndarray] | None:
+    """:func:`load_normalizer`, read once per version of the statistics file."""
+    return _normalizer_at(model_path, _stamp(normalizer_path(model_path)))
+
+
 def _policy(policy, env, input_rms, horizon, seed) -> Callable[[Any, float], Any]:
     """``(obs, t) -> action`` for a policy name, ``agent:PATH`` or a factory."""
     if isinstance(policy, str) and policy.startswith("agent:"):
@@ -302,7 +325,7 @@ def _policy(policy, env, input_rms, horizon, seed) -> Callable[[Any, float], Any
                 f"input_rms applies to the named policies, actual value: {input_rms!r}"
             )
         agent = _cached_agent(policy[len("agent:") :])
-        normalize = load_normalizer(policy[len("agent:") :])
+        normalize = _cached_normalizer(policy[len("agent:") :])
         n_agent = agent.observation_space.shape
         n_base = env.env.observation_space.shape
 

@@ -441,7 +441,6 @@ def train(
     model.save(model_path)
     if norm is not None:
         env.save(str(normalizer_path(model_path)))
-        load_normalizer.cache_clear()
     env.close()
     evaluation = evaluate_agent(spec, model_path, eval_seeds) if eval_seeds else {}
     evaluation.update(timesteps=int(model.num_timesteps), train_seconds=seconds)

@@ -7,7 +7,12 @@ import pytest
 import yaml
 from click.testing import CliRunner
 
-from impulsive_gym.agents.evaluation import load_agent, load_normalizer, normalizer_path
+from impulsive_gym.agents.evaluation import (
+    _cached_agent,
+    load_agent,
+    load_normalizer,
+    normalizer_path,
+)
 from impulsive_gym.agents.training import (
     TrainingError,
     _checkpoints,
@@ -80,6 +85,8 @@ def test_resume_continues_a_checkpointed_run(tmp_path, algo):
     assert stats.obs_rms.count > 120
     model = load_agent(tmp_path / "model.zip")
     assert model.num_timesteps == 128
+    # evaluate's cache (filled by the first run's evaluation) serves the new file
+    assert _cached_agent(str(tmp_path / "model.zip")).num_timesteps == 128
     if algo == "sac":
         import stable_baselines3 as sb3
 
