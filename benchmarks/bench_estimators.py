@@ -139,17 +139,23 @@ def main() -> None:
         online_us = {}
         for mult in (1, 10):
             est = make_estimator(model, dt, dwell=dwell * mult)
-            # Steady state: time 400 samples after the modulating steps have risen and the
-            # filters have left the rise (the estimator then filters its smaller basis);
-            # the cost per sample does not depend on the values.
+            # Steady state: time blocks of 400 samples after the modulating steps have
+            # risen and the filters have left the rise (the estimator then filters its
+            # smaller basis); the cost per sample does not depend on the values. The
+            # fastest of 5 blocks is the cost (the others carry the machine's noise).
             warm = est.core.n_switch
-            n_on = warm + 400
+            n_on = warm + 5 * 400
             y_on, u_on = np.resize(y, n_on), np.resize(u, n_on)
-            for k in range(n_on):
-                if k == warm:
-                    start = time.perf_counter()
-                est.update(k * dt, y_on[k], u_on[k] if est.model.uses_input else None)
-            online_us[mult] = 1e6 * (time.perf_counter() - start) / (n_on - warm)
+            uses_input = est.model.uses_input
+            for k in range(warm):
+                est.update(k * dt, y_on[k], u_on[k] if uses_input else None)
+            blocks = []
+            for lo in range(warm, n_on, 400):
+                start = time.perf_counter()
+                for k in range(lo, lo + 400):
+                    est.update(k * dt, y_on[k], u_on[k] if uses_input else None)
+                blocks.append((time.perf_counter() - start) / 400)
+            online_us[mult] = 1e6 * min(blocks)
         label = f"{kind} {100 * level:g}%"
         print(
             f"{model:18s} {dwell:9g} {label:>14s} {clean:11.2e} {100 * np.median(errors):7.2f}% "

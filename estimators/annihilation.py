@@ -54,7 +54,13 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from .filters import BSplineBank, BSplineFilter, DelayLine, FilterDesignError, grid_samples, push
+from .filters import (
+    BSplineBank,
+    BSplineFilter,
+    FilterDesignError,
+    StepCode,
+    grid_samples,
+)
 from .model import ModelDescription
 from .modulating import ModulatingFunction, SmoothStep, scalar_derivatives
 
@@ -143,41 +149,6 @@ class RunResult:
 
 
 # ----------------------------------------------------------------------- the core
-
-
-class _FilteredChannels:
-    """Signals through the B-spline bank and the row delays, in blocks or one sample at once.
-
-    :meth:`process` and :meth:`step` share the bank's and the delay lines' state (see
-    :class:`BSplineBank`).
-    """
-
-    def __init__(
-        self, n_channels: int, dt: float, filt: BSplineFilter, kmax: int, lags: list[int]
-    ) -> None:
-        self.bank = BSplineBank(n_channels, dt, filt, tuple(range(kmax + 1)))
-        self.lag_lines = {
-            (k, i): DelayLine(n_channels, lag)
-            for k in range(kmax + 1)
-            for i, lag in enumerate(lags)
-        }
-        self.rings: dict | None = None  # the delay lines as rings while step() owns them
-
-    def process(self, x: np.ndarray) -> dict[tuple[int, int], np.ndarray]:
-        """Filter a block ``(channels, n)``; return ``{(k, row delay): (channels, n)}``."""
-        if self.rings is not None:
-            for key, line in self.lag_lines.items():
-                line.from_ring(self.rings[key])
-            self.rings = None
-        filtered = self.bank.process(x)
-        return {key: line.delayed(filtered[key[0]]) for key, line in self.lag_lines.items()}
-
-    def step(self, z: list[float]) -> dict[tuple[int, int], list[float]]:
-        """:meth:`process` for one sample of every channel, in plain floats."""
-        if self.rings is None:
-            self.rings = {key: line.to_ring() for key, line in self.lag_lines.items()}
-        outputs = self.bank.step(z)
-        return {key: push(ring, outputs[key[0]]) for key, ring in self.rings.items()}
 
 
 class AnnihilationCore:
@@ -281,13 +252,18 @@ class AnnihilationCore:
         # their flat indices for the per-sample path (step).
         self.square_combos = [c for c in self.combos if c[1] < self.n_square]
         self._flat_combos = [
-            ((p * self.n_square + r) * self.n_cols + j, (k, lag_i), s, w)
+            ((p * self.n_square + r) * self.n_cols + j, (k, self.lags[lag_i]), s, w)
             for p, r, j, k, lag_i, s, w in self.square_combos
         ]
         self._g_fns = [(label, model.g_of(label)) for label in model.labels]
+        self._scalar_g_fns = [(label, model.scalar_g_of(label)) for label in model.labels]
         self._top = max(m for _, _, m in self.signals)
         self._triu = np.triu_indices(len(self.monomials))
         self._post_rise_basis()
+        taps = tuple(range(self.kmax + 1))
+        self.full = BSplineBank(len(self.signals), self.dt, filt, taps, lags=self.lags)
+        self.basis = BSplineBank(len(self.basis_signals), self.dt, filt, taps, lags=self.lags)
+        self._fast_step = self._compile_basis_step()
         self.reset()
 
     def _post_rise_basis(self) -> None:
@@ -339,7 +315,7 @@ class AnnihilationCore:
         self.basis_combos = [(*key, w) for key, w in merged.items() if w != 0.0]
         self.basis_square_combos = [c for c in self.basis_combos if c[1] < self.n_square]
         self._flat_basis_combos = [
-            ((p * self.n_square + r) * self.n_cols + j, (k, lag_i), s, w)
+            ((p * self.n_square + r) * self.n_cols + j, (k, self.lags[lag_i]), s, w)
             for p, r, j, k, lag_i, s, w in self.basis_square_combos
         ]
         window = self.config.filt.order * self.knot_samples + self.own_lag + max(self.lags)
@@ -348,12 +324,8 @@ class AnnihilationCore:
     def reset(self) -> None:
         """Back to ``t = 0``, no samples."""
         self.n = 0
-        self.full = _FilteredChannels(
-            len(self.signals), self.dt, self.config.filt, self.kmax, self.lags
-        )
-        self.basis = _FilteredChannels(
-            len(self.basis_signals), self.dt, self.config.filt, self.kmax, self.lags
-        )
+        self.full.reset()
+        self.basis.reset()
         m = len(self.monomials)
         self.G = np.zeros((m, m))
         self._G_list: list[list[float]] | None = None  # G while step() owns the state
@@ -426,11 +398,11 @@ class AnnihilationCore:
         if cut:
             full = self.full.process(self._signals(t[:cut], u[:cut], y[:cut], basis=False))
             for p, r, j, k, lag_i, s, w in self.combos if all_rows else self.square_combos:
-                Q[p, r, j, :cut] += w * full[(k, lag_i)][s]
+                Q[p, r, j, :cut] += w * full[(k, self.lags[lag_i])][s]
         if cut < n:
             combos = self.basis_combos if all_rows else self.basis_square_combos
             for p, r, j, k, lag_i, s, w in combos:
-                Q[p, r, j, cut:] += w * basis[(k, lag_i)][s, cut:]
+                Q[p, r, j, cut:] += w * basis[(k, self.lags[lag_i])][s, cut:]
         V = self._minor_coeffs(Q)  # (n_minors, M, n)
         # G is symmetric: accumulate its upper triangle only, expand where it is read.
         iu, ju = self._triu
@@ -453,7 +425,11 @@ class AnnihilationCore:
     # ------------------------------------------------------------------ per sample
 
     def step(self, t: float, y: float, u: float) -> tuple[list[float], list[list[float]]]:
-        """:meth:`process` for one sample, in plain floats (same arithmetic, no numpy calls).
+        """:meth:`process` for one sample, in plain floats (the same arithmetic).
+
+        From sample :attr:`n_switch` on, one function generated for this core
+        (:meth:`_compile_basis_step`) does the whole sample in straight-line code; before
+        it, the modulating functions are evaluated and the full signal set filtered.
 
         Returns:
             The pencil ``Q`` of the square rows at this sample as a flat list (index
@@ -467,7 +443,16 @@ class AnnihilationCore:
         if not math.isfinite(u):
             u = self.last_u
         self.last_y, self.last_u = y, u
-        g = {label: float(fn(np.float64(u), np.float64(y))) for label, fn in self._g_fns}
+        G = self._G_list
+        if self.n >= self.n_switch:
+            bank = self.basis
+            bank._take_lists()
+            i = bank.n % bank.H
+            Q = self._fast_step(i, 0.5 * self.dt, t, y, u, G)
+            bank.n += 1
+            self.n += 1
+            return Q, G
+        g = {label: fn(u, y) for label, fn in self._scalar_g_fns}
         zb = []
         for label, b in self.basis_signals:
             if b[0] == "1":
@@ -475,16 +460,12 @@ class AnnihilationCore:
             else:
                 trig = math.cos(b[1] * t) if b[0] == "cos" else math.sin(b[1] * t)
                 zb.append(trig * g[label])
-        basis = self.basis.step(zb)
+        self.basis.advance(zb)
         n_rows, n_cols = self.n_square, self.n_cols
         Q = [0.0] * (self.n_groups * n_rows * n_cols)
-        if self.n < self.n_switch:
-            alpha = [scalar_derivatives(a, t, self._top) for a in self.config.alphas]
-            lagged = self.full.step([alpha[j][m] * g[label] for label, j, m in self.signals])
-            combos = self._flat_combos
-        else:
-            lagged, combos = basis, self._flat_basis_combos
-        for idx, key, s, w in combos:
+        alpha = [scalar_derivatives(a, t, self._top) for a in self.config.alphas]
+        lagged = self.full.step([alpha[j][m] * g[label] for label, j, m in self.signals])
+        for idx, key, s, w in self._flat_combos:
             Q[idx] = Q[idx] + w * lagged[key][s]
 
         def q(p: int, r: int, j: int) -> float:
@@ -504,16 +485,75 @@ class AnnihilationCore:
                         - q(qq, r1, c2) * q(p, r2, c1)
                     )
             V.append(row)
-        G = self._G_list
         m = len(self.monomials)
         for a in range(m):
-            for b in range(m):
+            for b in range(a, m):
                 inc_ab = V[0][a] * V[0][b]
                 for row in V[1:]:
                     inc_ab = inc_ab + row[a] * row[b]
                 G[a][b] = G[a][b] + inc_ab
+                G[b][a] = G[a][b]
         self.n += 1
         return Q, G
+
+    def _compile_basis_step(self):
+        """Generate ``step(i, half_dt, t, y, u, G) -> Q``: one sample after the rise.
+
+        The same arithmetic as :meth:`step`'s general path, unrolled for this core
+        (:class:`~.filters.StepCode`): the scalar ``g`` functions, the basis signals, one
+        sample of the basis bank, only the taps that the square pencil reads, its minors
+        and the update of ``G`` (upper triangle, mirrored).
+        """
+        code = StepCode(self.basis, "step", "i, half_dt, t, y, u, G")
+        ns: dict = {"cos": math.cos, "sin": math.sin}
+        labels = [label for label, _ in self._scalar_g_fns]
+        for li, (_label, fn) in enumerate(self._scalar_g_fns):
+            ns[f"g_fn{li}"] = fn
+            code.add(f"g{li} = g_fn{li}(u, y)")
+        trig_names: dict[tuple, str] = {}
+        for c, (label, b) in enumerate(self.basis_signals):
+            g = f"g{labels.index(label)}"
+            if b[0] == "1":
+                code.add(f"x{c} = {g}")
+                continue
+            if b not in trig_names:
+                trig_names[b] = f"tr{len(trig_names)}"
+                code.add(f"{trig_names[b]} = {b[0]}({b[1]!r} * t)")
+            code.add(f"x{c} = {trig_names[b]} * {g}")
+        code.advance([f"x{c}" for c in range(self.basis.n_channels)], always_started=True)
+        q_names: dict[int, str] = {}
+        for idx, (k, lag), s, w in self._flat_basis_combos:
+            v = code.tap(k, s, lag)
+            if idx not in q_names:
+                q_names[idx] = f"q{idx}"
+                code.add(f"q{idx} = 0.0")
+            code.add(f"q{idx} = q{idx} + {w!r} * {v}")
+        n_rows, n_cols = self.n_square, self.n_cols
+
+        def q(p: int, r: int, j: int) -> str:
+            return q_names.get((p * n_rows + r) * n_cols + j, "0.0")
+
+        for mi, (r1, r2, c1, c2) in enumerate(self.minors):
+            for a, (p, qq) in enumerate(self.monomials):
+                if p == qq:
+                    expr = f"{q(p, r1, c1)} * {q(p, r2, c2)} - {q(p, r1, c2)} * {q(p, r2, c1)}"
+                else:
+                    expr = (
+                        f"{q(p, r1, c1)} * {q(qq, r2, c2)} + {q(qq, r1, c1)} * {q(p, r2, c2)}"
+                        f" - {q(p, r1, c2)} * {q(qq, r2, c1)} - {q(qq, r1, c2)} * {q(p, r2, c1)}"
+                    )
+                code.add(f"V{mi}_{a} = {expr}")
+        m = len(self.monomials)
+        for a in range(m):
+            code.add(f"Ga = G[{a}]")
+            for b in range(a, m):
+                inc = " + ".join(f"V{mi}_{a} * V{mi}_{b}" for mi in range(len(self.minors)))
+                code.add(f"Ga[{b}] = Ga[{b}] + ({inc})")
+                if b != a:
+                    code.add(f"G[{b}][{a}] = Ga[{b}]")
+        size = self.n_groups * n_rows * n_cols
+        flat = ", ".join(q_names.get(x, "0.0") for x in range(size))
+        return code.compile(f"[{flat}]", ns)
 
     def _minor_coeffs(self, Q: np.ndarray) -> np.ndarray:
         """Coefficients ``D_pq`` of every minor's determinant in the monomials."""
@@ -635,11 +675,12 @@ def _quartic_argmin_scalar(G: list[list[float]]) -> float:
     The real roots of the monic cubic ``f'/4`` by the trigonometric or Cardano formula,
     polished by Newton steps; NaN while ``G`` carries no information.
     """
-    scale = max(abs(x) for row in G for x in row)
+    (g00, g01, g02), (_, g11, g12), (_, _, g22) = G
+    scale = max(abs(g00), abs(g01), abs(g02), abs(g11), abs(g12), abs(g22))  # G symmetric
     if not (math.isfinite(scale) and scale > 0):
         return math.nan
-    g00, g01, g02 = G[0][0] / scale, G[0][1] / scale, G[0][2] / scale
-    g11, g12, g22 = G[1][1] / scale, G[1][2] / scale, G[2][2] / scale
+    g00, g01, g02 = g00 / scale, g01 / scale, g02 / scale
+    g11, g12, g22 = g11 / scale, g12 / scale, g22 / scale
     if not g22 > 1e-300:
         return math.nan
     c2, c1, c0 = 1.5 * g12 / g22, 0.5 * (2 * g02 + g11) / g22, 0.5 * g01 / g22
@@ -654,19 +695,17 @@ def _quartic_argmin_scalar(G: list[list[float]]) -> float:
         arg = 0.0 if r == 0 else max(-1.0, min(1.0, -q / (2.0 * r**3)))
         phi = math.acos(arg)
         roots = [2 * r * math.cos((phi - 2 * math.pi * k) / 3.0) - c2 / 3.0 for k in range(3)]
-    polished = []
+    best, f_best = math.nan, math.inf
     for x in roots:
         for _ in range(3):
             d = 3 * x * x + 2 * c2 * x + c1
             if d == 0:
                 break
             x -= (((x + c2) * x + c1) * x + c0) / d
-        polished.append(x)
-
-    def f(a: float) -> float:
-        return g00 + a * (2 * g01 + a * ((2 * g02 + g11) + a * (2 * g12 + a * g22)))
-
-    return min(polished, key=f)
+        f = g00 + x * (2 * g01 + x * ((2 * g02 + g11) + x * (2 * g12 + x * g22)))
+        if f < f_best or best != best:
+            best, f_best = x, f
+    return best
 
 
 def pointwise_eigenvalues(Q: np.ndarray, n_square: int = 2) -> np.ndarray:
@@ -838,33 +877,46 @@ class AnnihilationEstimator:
     def _estimate_scalar(self, G: list[list[float]], Q: list[float]) -> Estimate:
         """:meth:`_estimate` for one unknown, in plain floats (the online path)."""
         a = _quartic_argmin_scalar(G)
-        if math.isfinite(a):
-            phi = (1.0, a, a * a)
-            dphi = (0.0, 1.0, 2.0 * a)
-            f = 0.0
-            normal = 0.0
-            for i in range(3):
-                gi = G[i]
-                f += phi[i] * (gi[0] * phi[0] + gi[1] * phi[1] + gi[2] * phi[2])
-                normal += dphi[i] * (gi[1] * dphi[1] + gi[2] * dphi[2])
+        (g00, g01, g02), (_, g11, g12), (_, _, g22) = G
+        if a == a:  # not NaN: f = phi^T G phi and the normal dphi^T G dphi, phi = (1, a, a^2)
+            f = g00 + a * (2 * g01 + a * ((2 * g02 + g11) + a * (2 * g12 + a * g22)))
+            normal = g11 + a * (4 * g12 + 4 * a * g22)
+            a0 = a
         else:
-            f, normal = math.nan, math.nan
-        # gamma and zeta of P(theta, t) = Q_0 + theta Q_1 at this sample
-        n_rows = self.core.n_square
-        a0 = a if math.isfinite(a) else 0.0
+            f = normal = math.nan
+            a0 = 0.0
+        # gamma and zeta of P(theta, t) = Q_0 + theta Q_1 at this sample (index r J + j)
         n_cols = self.core.n_cols
-        half = n_rows * n_cols
-        P = [Q[i] + a0 * Q[half + i] for i in range(half)]  # index r J + j
-        p0, p1 = P[0::n_cols], P[1::n_cols]
-        gamma = math.sqrt(sum(x * x for x in P))
-        den = sum(x * x for x in p1)
-        cross = sum(x * z for x, z in zip(p0, p1, strict=True))
+        half = self.core.n_square * n_cols
+        sq = den = cross = 0.0
+        for r0 in range(0, half, n_cols):
+            p0 = Q[r0] + a0 * Q[half + r0]
+            p1 = Q[r0 + 1] + a0 * Q[half + r0 + 1]
+            sq += p0 * p0 + p1 * p1
+            den += p1 * p1
+            cross += p0 * p1
+            for x in range(r0 + 2, r0 + n_cols):
+                p = Q[x] + a0 * Q[half + x]
+                sq += p * p
+        gamma = math.sqrt(sq)
         zeta = cross / den if gamma > 0 and den else math.nan
         try:
             se = math.sqrt(max((f / self._n_eq()) / normal, 0.0))
         except (ZeroDivisionError, ValueError):
             se = math.inf
-        return self._finish([a], [se], gamma, zeta)
+        # _finish for one unknown
+        name = self.unknowns[0]
+        rel = se / abs(a) if a else math.inf
+        shown = a
+        if name in self.report:  # first order: rel(theta^p) = |p| rel(theta)
+            name, power = self.report[name]
+            rel *= abs(power)
+            shown = a**power if a else math.inf
+        n = self.core.n
+        identifiable = n >= self.min_samples and a - a == 0 and rel < self.identifiable_rtol
+        return Estimate(
+            {name: shown}, identifiable, {name: rel}, gamma, zeta, n, self.core.n_missing
+        )
 
     def _gamma_zeta(self, Q: np.ndarray, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         Q = Q[:, : self.core.n_square]

@@ -138,73 +138,29 @@ def _box_power(t: np.ndarray, n: int, width: float) -> np.ndarray:
     return out
 
 
-# ------------------------------------------------------------------------- batch
-
-
-class DelayLine:
-    """The last ``length`` columns of a ``(channels, n)`` stream: delays across chunks."""
-
-    def __init__(self, channels: int, length: int) -> None:
-        self.buf = np.zeros((channels, length))
-
-    def delayed(self, x: np.ndarray) -> np.ndarray:
-        """``x`` delayed by ``length`` samples (zeros before the start); update the buffer."""
-        length = self.buf.shape[1]
-        if length == 0:
-            return x
-        n = x.shape[1]
-        out = np.empty_like(x)
-        if n >= length:
-            out[:, :length] = self.buf
-            out[:, length:] = x[:, : n - length]
-            self.buf = x[:, n - length :].copy()
-        else:
-            full = np.concatenate([self.buf, x], axis=1)
-            out[:] = full[:, :n]
-            self.buf = full[:, n:].copy()
-        return out
-
-    def to_ring(self) -> list:
-        """The buffer as a ring ``[slots, index]`` for :func:`push`.
-
-        Each slot is the list of all channels' values at one sample, the oldest at the
-        index, so a push moves one object whatever the number of channels.
-        """
-        return [self.buf.T.tolist(), 0]
-
-    def from_ring(self, ring: list) -> None:
-        """Take the buffer back from a ring made by :meth:`to_ring`."""
-        slots, i = ring
-        channels = self.buf.shape[0]
-        if slots:
-            self.buf = np.array(slots[i:] + slots[:i]).reshape(len(slots), channels).T.copy()
-
-
-def push(ring: list, values: list[float]) -> list[float]:
-    """Push one sample (all channels) into a ring; return the one it held (delayed)."""
-    slots, i = ring
-    if not slots:
-        return values
-    old = slots[i]
-    slots[i] = values
-    ring[1] = i + 1 if i + 1 < len(slots) else 0
-    return old
+# ------------------------------------------------------------------- the filter bank
 
 
 class BSplineBank:
-    """The filters ``s^k h`` applied to a stream of chunks, vectorised over samples.
+    """The filters ``s^k h``, each also delayed by extra lags, on a stream of signals.
 
-    The state (box sums, last inputs, delay lines) is carried from chunk to chunk, so any
-    chunking gives the same bits as one call. :meth:`step` runs the same recursions, in the
-    same order, on one sample of plain floats (the online realisation: O(1) work per
-    sample, no numpy call); the state moves between arrays and lists when the caller
-    alternates.
+    The state is the recent history of every stage: the input, the output of each box
+    and each box's trapezoid increments, ``H`` samples of each (the longest tap's reach,
+    ``max(k D + L + l) + 1``), kept in rings indexed by ``n mod H``. A comb and a delay
+    are then reads of a history (``c_n = x_n - x_{n-D}``, evaluated where it is needed),
+    so there is no other state. :meth:`process` (a chunk, vectorised over samples) and
+    :meth:`step` (one sample, plain floats, straight-line code generated for this bank)
+    evaluate the same recursions in the same order and give the same bits; any chunking
+    gives the bits of one call. The rings move between an array (for :meth:`process`) and
+    lists (for :meth:`step`) when the caller alternates.
 
     Args:
         n_channels: Number of signals filtered in parallel.
         dt: Sample period [s].
         filt: The kernel.
         derivatives: The orders ``k`` to output, each in ``[0, N]``.
+        lags: Extra delays [samples] of the outputs; None: no extra delay, and the
+            outputs are keyed by ``k`` alone (otherwise by ``(k, lag)``).
     """
 
     def __init__(
@@ -213,6 +169,7 @@ class BSplineBank:
         dt: float,
         filt: BSplineFilter,
         derivatives: list[int] | tuple[int, ...],
+        lags: list[int] | tuple[int, ...] | None = None,
     ) -> None:
         self.d, self.lag = filt.samples(dt)
         self.dt = float(dt)
@@ -223,103 +180,229 @@ class BSplineBank:
                 raise FilterDesignError(
                     f"derivative order must be in [0, {self.order}], actual value: {k!r}"
                 )
-        self.n_channels = n_channels
+        self.keyed_by_lag = lags is not None
+        self.lags = tuple(int(v) for v in (lags if lags is not None else (0,)))
+        if any(v < 0 for v in self.lags):
+            raise ValueError(f"lags must be >= 0 [samples], actual value: {lags!r}")
+        self.taps = [(k, v) for k in self.derivatives for v in self.lags]
+        self.n_channels = int(n_channels)
         self.n_box = self.order - min(self.derivatives)
+        reach = max(k * self.d + self.lag + v for k, v in self.taps)
+        self.H = max(reach + 1, self.d + 1, 2)  # samples of history per ring
+        # ring rows: stages 0 .. n_box (0: the input), then the increments of each box
+        self.n_rows = 2 * self.n_box + 1
+        # the rings as lists (step's state, filled when step() takes over); generated
+        # code holds these very lists, so they only ever change in place
+        self.lists = [[0.0] * self.H for _ in range(self.n_rows * self.n_channels)]
+        self._advance = _compile_advance(self)
+        self._read_all, self.tap_keys = _compile_reads(self, self.taps)
         self.reset()
 
     def reset(self) -> None:
         """Forget all samples (back to ``t = 0``)."""
-        c, d = self.n_channels, self.d
-        self.started = False
-        self.prev = [np.zeros(c) for _ in range(self.n_box)]
-        self.acc = [np.zeros(c) for _ in range(self.n_box)]
-        self.inc_lines = [DelayLine(c, d) for _ in range(self.n_box)]
-        self.comb_lines = {k: [DelayLine(c, d) for _ in range(k)] for k in self.derivatives}
-        self.lag_lines = {k: DelayLine(c, self.lag) for k in self.derivatives}
-        self.ls: dict | None = None  # the state as lists while step() owns it
+        self.n = 0
+        self.ring = np.zeros((self.n_rows, self.n_channels, self.H))
+        self.owner = "array"
 
-    def _to_lists(self) -> None:
-        self.ls = {
-            "prev": [p.tolist() for p in self.prev],
-            "acc": [a.tolist() for a in self.acc],
-            "inc": [line.to_ring() for line in self.inc_lines],
-            "comb": {k: [line.to_ring() for line in lines] for k, lines in self.comb_lines.items()},
-            "lag": {k: line.to_ring() for k, line in self.lag_lines.items()},
-        }
+    def stage(self, s: int) -> int:
+        """Ring row of stage ``s`` (``s`` boxes applied)."""
+        return s
 
-    def _to_arrays(self) -> None:
-        ls, self.ls = self.ls, None
-        if ls is None:
-            return
-        self.prev = [np.array(p) for p in ls["prev"]]
-        self.acc = [np.array(a) for a in ls["acc"]]
-        for line, ring in zip(self.inc_lines, ls["inc"], strict=True):
-            line.from_ring(ring)
-        for k, lines in self.comb_lines.items():
-            for line, ring in zip(lines, ls["comb"][k], strict=True):
-                line.from_ring(ring)
-        for k, line in self.lag_lines.items():
-            line.from_ring(ls["lag"][k])
+    def inc_row(self, j: int) -> int:
+        """Ring row of the increments of box ``j``."""
+        return self.n_box + 1 + j
 
-    def step(self, x: list[float]) -> dict[int, list[float]]:
-        """One sample of every channel; return ``{k: outputs}`` at this sample."""
-        if self.ls is None:
-            self._to_lists()
-        ls = self.ls
-        half_dt = 0.5 * self.dt
-        stages = [x]
-        for j in range(self.n_box):
-            z = stages[-1]
-            prev, acc = ls["prev"][j], ls["acc"][j]
-            if self.started:
-                inc = [(zc + pc) * half_dt for zc, pc in zip(z, prev, strict=True)]
-            else:
-                inc = [0.0] * len(z)
-            ls["prev"][j] = list(z)
-            old = push(ls["inc"][j], inc)
-            out = [a + (i - o) for a, i, o in zip(acc, inc, old, strict=True)]
-            ls["acc"][j] = out
-            stages.append(out)
-        self.started = True
-        outputs = {}
-        for k in self.derivatives:
-            v = stages[self.order - k]
-            for ring in ls["comb"][k]:
-                v = [a - b for a, b in zip(v, push(ring, v), strict=True)]
-            outputs[k] = push(ls["lag"][k], v)
-        return outputs
+    def _take_lists(self) -> None:
+        """Hand the rings to :meth:`step` (in place: compiled code holds the lists)."""
+        if self.owner != "lists":
+            for ring, values in zip(
+                self.lists, self.ring.reshape(-1, self.H).tolist(), strict=True
+            ):
+                ring[:] = values
+            self.owner = "lists"
 
-    def _box(self, j: int, x: np.ndarray) -> np.ndarray:
-        inc = np.empty_like(x)
-        np.add(x[:, 1:], x[:, :-1], out=inc[:, 1:])
-        inc[:, 1:] *= 0.5 * self.dt
-        inc[:, 0] = (x[:, 0] + self.prev[j]) * (0.5 * self.dt) if self.started else 0.0
-        self.prev[j] = x[:, -1].copy()
-        diff = inc - self.inc_lines[j].delayed(inc)
-        diff[:, 0] += self.acc[j]
-        np.cumsum(diff, axis=1, out=diff)
-        self.acc[j] = diff[:, -1].copy()
-        return diff
+    def _take_array(self) -> None:
+        if self.owner != "array":
+            self.ring = np.array(self.lists).reshape(self.n_rows, self.n_channels, self.H)
+            self.owner = "array"
 
-    def process(self, x: np.ndarray) -> dict[int, np.ndarray]:
-        """Filter one chunk ``(n_channels, n)``; return ``{k: (s^k h) * x}`` on it."""
-        self._to_arrays()
+    def advance(self, x) -> int:
+        """One sample of every channel (a sequence of floats); return its ring index.
+
+        The outputs at this sample are then reads of the rings (see :meth:`step`).
+        """
+        self._take_lists()
+        i = self.n % self.H
+        self._advance(x, i, self.n > 0, 0.5 * self.dt)
+        self.n += 1
+        return i
+
+    def step(self, x) -> dict:
+        """One sample of every channel; return ``{key: outputs}`` at this sample."""
+        i = self.advance(x)
+        values = self._read_all(i)
+        out = {}
+        for (key, c), v in zip(self.tap_keys, values, strict=True):
+            out.setdefault(key, [0.0] * self.n_channels)[c] = v
+        return out
+
+    def _linear(self) -> np.ndarray:
+        """The rings in time order, oldest first: ``(rows, channels, H)``."""
+        return self.ring[:, :, (self.n - self.H + np.arange(self.H)) % self.H]
+
+    def process(self, x: np.ndarray) -> dict:
+        """Filter one chunk ``(n_channels, n)``; return ``{key: (s^k h) * x}`` on it."""
+        self._take_array()
         x = np.asarray(x, dtype=np.float64)
         if x.ndim != 2 or x.shape[0] != self.n_channels or x.shape[1] == 0:
             raise ValueError(
                 f"x must have shape ({self.n_channels}, n >= 1), actual shape: {x.shape}"
             )
-        stages = [x]
+        n, H, d = x.shape[1], self.H, self.d
+        hist = self._linear()
+        half_dt = 0.5 * self.dt
+        ext = [np.concatenate([hist[0], x], axis=1)]  # stage histories and the chunk
+        incs = []
         for j in range(self.n_box):
-            stages.append(self._box(j, stages[-1]))
-        self.started = True
+            z = ext[j][:, H:]
+            inc = np.empty_like(z)
+            np.add(z[:, 1:], z[:, :-1], out=inc[:, 1:])
+            inc[:, 1:] *= half_dt
+            inc[:, 0] = (z[:, 0] + ext[j][:, H - 1]) * half_dt if self.n else 0.0
+            inc_ext = np.concatenate([hist[self.inc_row(j)], inc], axis=1)
+            diff = inc - inc_ext[:, H - d : H - d + n]
+            diff[:, 0] += hist[self.stage(j + 1)][:, -1]
+            np.cumsum(diff, axis=1, out=diff)
+            ext.append(np.concatenate([hist[self.stage(j + 1)], diff], axis=1))
+            incs.append(inc_ext)
         out = {}
         for k in self.derivatives:
-            y = stages[self.order - k]
-            for line in self.comb_lines[k]:
-                y = y - line.delayed(y)
-            out[k] = self.lag_lines[k].delayed(y)
+            v = ext[self.order - k]
+            for _ in range(k):
+                v = v[:, d:] - v[:, :-d]
+            for lag in self.lags:
+                lo = H - k * d - self.lag - lag
+                out[(k, lag) if self.keyed_by_lag else k] = v[:, lo : lo + n]
+        # keep the last H samples of every history, at their ring positions
+        pos = (self.n + n - H + np.arange(H)) % H
+        for s, e in enumerate(ext):
+            self.ring[self.stage(s)][:, pos] = e[:, -H:]
+        for j, e in enumerate(incs):
+            self.ring[self.inc_row(j)][:, pos] = e[:, -H:]
+        self.n += n
         return out
+
+
+# Straight-line code for one sample of a bank. The rings are lists of H floats (index
+# ``n mod H``; a negative index wraps, so ``r[i - m]`` is the sample ``m`` before) bound
+# once as closure variables; the generated function is built for the bank's lists, which
+# therefore change in place only.
+
+
+class StepCode:
+    """The source of one per-sample function over a bank's rings, and its compilation.
+
+    Args:
+        bank: The bank whose rings (:attr:`BSplineBank.lists`) the code reads and writes.
+        name: The function's name.
+        args: Its arguments; they must include ``i`` (the ring index of the sample).
+    """
+
+    def __init__(self, bank: BSplineBank, name: str, args: str) -> None:
+        self.bank, self.name, self.args = bank, name, args
+        self.lines: list[str] = []
+        self.rings: set[int] = set()
+        self.offsets: set[int] = set()
+        self.taps: dict[tuple[int, int, int, int], str] = {}
+
+    def ring(self, row: int, c: int) -> str:
+        """The local name of the ring of a row (stage or increments) and channel."""
+        index = row * self.bank.n_channels + c
+        self.rings.add(index)
+        return f"r{index}"
+
+    def at(self, offset: int) -> str:
+        """The ring index ``offset`` samples before the current one."""
+        if offset == 0:
+            return "i"
+        self.offsets.add(offset)
+        return f"i_{offset}"
+
+    def add(self, line: str) -> None:
+        """Append a line of the function's body."""
+        self.lines.append(line)
+
+    def advance(self, inputs: list[str], always_started: bool = False) -> None:
+        """Write one sample (channel ``c``'s value: the expression ``inputs[c]``).
+
+        The same recursion as :meth:`BSplineBank.process`: the trapezoid increment
+        (0 at the first sample, unless ``always_started``), then the running sum less
+        the increment ``D`` samples back.
+        """
+        bank = self.bank
+        started = "" if always_started else " if started else 0.0"
+        for c in range(bank.n_channels):
+            self.add(f"z = {inputs[c]}")
+            self.add(f"{self.ring(0, c)}[i] = z")
+            for j in range(bank.n_box):
+                zin, inc, out = (self.ring(r, c) for r in (j, bank.inc_row(j), j + 1))
+                self.add(f"inc = (z + {zin}[{self.at(1)}]) * half_dt{started}")
+                self.add(f"{inc}[i] = inc")
+                self.add(f"z = {out}[{self.at(1)}] + (inc - {inc}[{self.at(bank.d)}])")
+                self.add(f"{out}[i] = z")
+
+    def tap(self, k: int, c: int, lag: int) -> str:
+        """A local holding ``(s^k h) * x_c`` delayed by ``lag`` samples (computed once)."""
+        return self._comb(self.bank.order - k, c, k, self.bank.lag + lag)
+
+    def _comb(self, s: int, c: int, k: int, offset: int) -> str:
+        key = (s, c, k, offset)
+        if key not in self.taps:
+            if k == 0:
+                expr = f"{self.ring(s, c)}[{self.at(offset)}]"
+            else:
+                a = self._comb(s, c, k - 1, offset)
+                b = self._comb(s, c, k - 1, offset + self.bank.d)
+                expr = f"{a} - {b}"
+            name = f"v{len(self.taps)}"
+            self.add(f"{name} = {expr}")
+            self.taps[key] = name
+        return self.taps[key]
+
+    def compile(self, returns: str, namespace: dict | None = None):
+        """The function, bound to the bank's rings; it returns the expression ``returns``."""
+        text = "\n".join(
+            [
+                "def _make(R):",
+                *(f"    r{k} = R[{k}]" for k in sorted(self.rings)),
+                f"    def {self.name}({self.args}):",
+                *(f"        i_{m} = i - {m}" for m in sorted(self.offsets)),
+                *(f"        {line}" for line in self.lines),
+                f"        return {returns}",
+                f"    return {self.name}",
+            ]
+        )
+        scope = dict(namespace or {})
+        exec(compile(text, f"<impulsive_gym generated {self.name}>", "exec"), scope)
+        return scope["_make"](self.bank.lists)
+
+
+def _compile_advance(bank: BSplineBank):
+    """``advance(x, i, started, half_dt)``: write one sample into every ring."""
+    code = StepCode(bank, "advance", "x, i, started, half_dt")
+    code.advance([f"x[{c}]" for c in range(bank.n_channels)])
+    return code.compile("None")
+
+
+def _compile_reads(bank: BSplineBank, taps):
+    """``read(i)``: every tap of every channel; and their ``(key, channel)`` order."""
+    code = StepCode(bank, "read", "i")
+    keys, names = [], []
+    for k, lag in taps:
+        for c in range(bank.n_channels):
+            names.append(code.tap(k, c, lag))
+            keys.append(((k, lag) if bank.keyed_by_lag else k, c))
+    return code.compile(f"({', '.join(names)},)"), keys
 
 
 def bspline_bank(

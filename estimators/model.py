@@ -26,6 +26,7 @@ from collections.abc import Callable
 import numpy as np
 
 GFunction = Callable[[np.ndarray, np.ndarray], np.ndarray]
+ScalarGFunction = Callable[[float, float], float]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -37,12 +38,15 @@ class Term:
         g: Vectorised function of ``(u, y)`` arrays, returning an array of the same shape.
         order: Derivative order ``>= 0`` applied to ``g`` in the model.
         coef: A known coefficient (float) or the name of an unknown one (str).
+        scalar_g: The same function on plain floats, for the per-sample path (default:
+            ``g`` on numpy scalars, converted to float; slower, same values).
     """
 
     label: str
     g: GFunction
     order: int
     coef: float | str
+    scalar_g: ScalarGFunction | None = None
 
     def __post_init__(self) -> None:
         if isinstance(self.order, bool) or not isinstance(self.order, int) or self.order < 0:
@@ -105,6 +109,18 @@ class ModelDescription:
     def g_of(self, label: str) -> GFunction:
         """The function ``g`` with this label."""
         return next(t.g for t in self.terms if t.label == label)
+
+    def scalar_g_of(self, label: str) -> ScalarGFunction:
+        """The function ``g`` with this label on plain floats ``(u, y) -> float``."""
+        term = next(t for t in self.terms if t.label == label)
+        if term.scalar_g is not None:
+            return term.scalar_g
+        g = term.g
+
+        def scalar(u: float, y: float) -> float:
+            return float(g(np.float64(u), np.float64(y)))
+
+        return scalar
 
     def max_order(self, label: str) -> int:
         """Highest derivative order applied to ``g`` with this label."""

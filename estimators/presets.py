@@ -92,6 +92,27 @@ def _sin_y(u: np.ndarray, y: np.ndarray) -> np.ndarray:
     return np.sin(y)
 
 
+# The same functions on plain floats (the per-sample path, Term.scalar_g).
+def _y_s(u: float, y: float) -> float:
+    return y
+
+
+def _one_s(u: float, y: float) -> float:
+    return 1.0
+
+
+def _minus_u_s(u: float, y: float) -> float:
+    return -u
+
+
+def _u_s(u: float, y: float) -> float:
+    return u
+
+
+def _sin_y_s(u: float, y: float) -> float:
+    return math.sin(y)
+
+
 def model_description(
     name: str, *, with_input: bool = False, alpha: float = 0.25, g: float = 9.81
 ) -> ModelDescription:
@@ -107,11 +128,11 @@ def model_description(
         The model description.
     """
     if name == "thermostat":
-        return ModelDescription(name, (Term("y", _y, 2, 1.0), Term("y", _y, 1, "a")))
+        return ModelDescription(name, (Term("y", _y, 2, 1.0, _y_s), Term("y", _y, 1, "a", _y_s)))
     if name == "bouncing-ball":
-        terms = [Term("y", _y, 2, 1.0), Term("1", _one, 0, "g")]
+        terms = [Term("y", _y, 2, 1.0, _y_s), Term("1", _one, 0, "g", _one_s)]
         if with_input:
-            terms.append(Term("-u", _minus_u, 0, "m_inv"))
+            terms.append(Term("-u", _minus_u, 0, "m_inv", _minus_u_s))
         return ModelDescription(name, tuple(terms), uses_input=with_input)
     if name == "rocking-block":
         if not (0 < alpha < math.pi / 2):
@@ -121,13 +142,23 @@ def model_description(
             phase = alpha * np.sign(y) - y
             return np.sin(phase) + (u / g) * np.cos(phase)
 
+        def housner_s(u: float, y: float) -> float:
+            phase = alpha * (1.0 if y > 0 else -1.0 if y < 0 else 0.0) - y
+            return math.sin(phase) + (u / g) * math.cos(phase)
+
         return ModelDescription(
-            name, (Term("theta", _y, 2, 1.0), Term("f", housner, 0, "p2")), uses_input=True
+            name,
+            (Term("theta", _y, 2, 1.0, _y_s), Term("f", housner, 0, "p2", housner_s)),
+            uses_input=True,
         )
     if name == "friction-pendulum":
         return ModelDescription(
             name,
-            (Term("y", _y, 3, 1.0), Term("sin y", _sin_y, 1, "a0"), Term("u", _u, 1, -1.0)),
+            (
+                Term("y", _y, 3, 1.0, _y_s),
+                Term("sin y", _sin_y, 1, "a0", _sin_y_s),
+                Term("u", _u, 1, -1.0, _u_s),
+            ),
             uses_input=True,
         )
     raise ValueError(f"model must be one of {MODELS}, actual value: {name!r}")

@@ -16,7 +16,7 @@ from impulsive_gym.estimators import (
     ModulatingFunction,
     make_estimator,
 )
-from impulsive_gym.estimators.presets import check_support, design
+from impulsive_gym.estimators.presets import MODELS, check_support, design
 
 
 def env_samples(env_id, dt, duration, options, action=None):
@@ -134,24 +134,48 @@ def test_online_equals_batch_and_chunks_equal_one_call():
     np.testing.assert_array_equal(last.params["a"], batch.params["a"][lo:])
 
 
-@pytest.mark.parametrize("model", ["rocking-block", "friction-pendulum"])
+@pytest.mark.parametrize("model", MODELS)
 def test_mixing_update_and_run_equals_one_batch(model):
     rng = np.random.default_rng(3)
     n = 1500
     t = np.arange(n) * 0.02
     y = np.sin(0.7 * t) + 0.01 * rng.normal(size=n)
     u = np.cos(0.3 * t)
-    batch = make_estimator(model, 0.02, dwell=2.0).run(t, y, u).params
+    whole = make_estimator(model, 0.02, dwell=2.0).run(t, y, u)
     mixed = make_estimator(model, 0.02, dwell=2.0)
+    # the per-sample path switches to its generated basis step within the first block
+    assert mixed.core.n_switch < 300
     out = []
     for lo, hi, online in ((0, 300, True), (300, 800, False), (800, 1100, True), (1100, n, False)):
         if online:
             out += [mixed.update(t[i], y[i], u[i]).params for i in range(lo, hi)]
         else:
-            run = mixed.run(t[lo:hi], y[lo:hi], u[lo:hi]).params
-            out += [{k: v[i] for k, v in run.items()} for i in range(hi - lo)]
-    for name, values in batch.items():
+            run = mixed.run(t[lo:hi], y[lo:hi], u[lo:hi])
+            out += [{k: v[i] for k, v in run.params.items()} for i in range(hi - lo)]
+    for name, values in whole.params.items():
         np.testing.assert_allclose([o[name] for o in out], values, rtol=1e-10, atol=0)
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_generated_basis_step_equals_the_general_per_sample_path(model):
+    # After the rise the generated code filters the basis g, g cos, g sin; the general
+    # path filters every alpha_j^(m) g. Both are the same linear combination: the pencil
+    # Q and the accumulator G must agree to rounding, sample after sample.
+    rng = np.random.default_rng(4)
+    n = 700
+    t = np.arange(n) * 0.02
+    y = np.sin(0.7 * t) + 0.01 * rng.normal(size=n)
+    u = np.cos(0.3 * t)
+    fast = make_estimator(model, 0.02, dwell=2.0).core
+    general = make_estimator(model, 0.02, dwell=2.0).core
+    general.n_switch = n + 1  # never leave the general path
+    assert fast.n_switch < n - 100
+    for i in range(n):
+        q_fast, g_fast = fast.step(t[i], y[i], u[i])
+        q_gen, g_gen = general.step(t[i], y[i], u[i])
+        scale = max(abs(x) for x in q_gen) or 1.0
+        np.testing.assert_allclose(q_fast, q_gen, rtol=0, atol=1e-9 * scale)
+    np.testing.assert_allclose(g_fast, g_gen, rtol=1e-9, atol=1e-12 * np.max(np.abs(g_gen)))
 
 
 @pytest.mark.slow
