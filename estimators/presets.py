@@ -24,16 +24,17 @@ switches:
   correctly. While the pendulum *sticks* under a varying input, ``F = a0 sin y - u``
   varies too and the model does not hold: windows over such phases are inconsistent.
 
-Filter design (all rows inside the dwell bound): ``N = n + 1`` boxes (``n + 2`` for the
-pendulum; the rows ``s h`` of the rectangular pencil need ``N >= n + 1``), a second row
+Filter design (all rows inside the dwell bound): ``N = n + 1`` boxes (the rows ``s h``
+of the rectangular pencil need ``N >= n + 1``), a second row
 delayed by a fraction (:data:`DESIGN`) of the support ``S`` (just under the dwell bound),
 knots filling the rest, rounded down to whole samples; ``alpha_1`` a ``C^n`` smooth step
 rising over one support (it annihilates the initial conditions, eq. 6, and is 1
 afterwards, so no switch falls on a zero of it) and
 ``alpha_2``, ``alpha_3`` the same step times ``sin(omega t)`` and ``cos(omega t)`` with
-a period of 3 supports (the third column adds the minors of every column pair and fills
-the zeros of the sine: measured, 1.3-1.7x lower errors than two columns). These were
-chosen by measurement at the seed's noise levels (``scripts/bench_estimators.py``): the
+a period of 3 supports (1.5 for the pendulum; the third column adds the minors of every
+column pair and fills the zeros of the sine: measured, 1.3-1.7x lower errors than two
+columns). These were chosen by measurement at the seed's noise levels
+(``benchmarks/bench_estimators.py``): the
 seed's ``sin^p`` pairs and longer delays gave 2-5x larger errors.
 """
 
@@ -50,16 +51,17 @@ from .model import ModelDescription, Term
 from .modulating import ModulatingFunction, SmoothStep
 
 # Per model: (filter order N - model order n, delay of the second row as a fraction of
-# the support), chosen by measurement at the seed's noise levels
-# (benchmarks/bench_estimators.py): the pendulum's third derivative wants a smoother
-# kernel (N = n + 2) and a longer delay; the others do best with N = n + 1.
+# the support, period of alpha_2's sine in supports), chosen by measurement at the
+# seed's noise levels (benchmarks/bench_estimators.py). The pendulum wants a longer
+# delay and a faster alpha: measured over 3 starts (y0 = 0.4, 0.5, 0.6) and 2 dwell
+# bounds (5, 5.5 s), 20 noise seeds each, N = n + 1 with period 1.5 gave a median error
+# 0.73-2.4 %, against 1.4-2.8 % for the earlier N = n + 2 with period 3 (lower in all 6).
 DESIGN = {
-    "thermostat": (1, 0.12),
-    "bouncing-ball": (1, 0.12),
-    "rocking-block": (1, 0.12),
-    "friction-pendulum": (2, 0.25),
+    "thermostat": (1, 0.12, 3.0),
+    "bouncing-ball": (1, 0.12, 3.0),
+    "rocking-block": (1, 0.12, 3.0),
+    "friction-pendulum": (1, 0.25, 1.5),
 }
-ALPHA_PERIOD = 3.0  # period of alpha_2's sine, in supports
 
 MODELS = ("thermostat", "bouncing-ball", "rocking-block", "friction-pendulum")
 
@@ -165,7 +167,12 @@ def model_description(
 
 
 def design(
-    order: int, dt: float, dwell: float, extra_order: int = 1, delay_fraction: float = 0.12
+    order: int,
+    dt: float,
+    dwell: float,
+    extra_order: int = 1,
+    delay_fraction: float = 0.12,
+    alpha_period: float = 3.0,
 ) -> EstimatorConfig:
     """Filters and modulating functions for a model of order ``n`` (see module doc).
 
@@ -175,6 +182,7 @@ def design(
         dwell: Lower bound on the dwell time [s]; the support ends just before it.
         extra_order: ``N - n`` >= 1 (the rectangular pencil's ``s h`` rows need 1).
         delay_fraction: Delay of the second row as a fraction of the support.
+        alpha_period: Period of ``alpha_2``'s sine, in supports (> 0).
 
     Raises:
         FilterDesignError: If the sampling is too coarse for the dwell bound.
@@ -183,10 +191,10 @@ def design(
         raise FilterDesignError(f"dwell must be finite and > 0 [s], actual value: {dwell!r}")
     if not (0 < dt < math.inf):
         raise FilterDesignError(f"dt must be finite and > 0 [s], actual value: {dt!r}")
-    if extra_order < 1 or not (0 < delay_fraction < 1):
+    if extra_order < 1 or not (0 < delay_fraction < 1) or not (0 < alpha_period < math.inf):
         raise FilterDesignError(
-            f"extra_order must be >= 1 and delay_fraction in (0, 1), actual values: "
-            f"{extra_order!r}, {delay_fraction!r}"
+            f"extra_order must be >= 1, delay_fraction in (0, 1) and alpha_period > 0, "
+            f"actual values: {extra_order!r}, {delay_fraction!r}, {alpha_period!r}"
         )
     n_box = order + extra_order
     support = dwell * (1 - 1e-9)
@@ -199,7 +207,7 @@ def design(
         )
     filt = BSplineFilter(n_box, d * dt)
     s = n_box * d * dt + lag * dt
-    omega = 2 * math.pi / (ALPHA_PERIOD * s)
+    omega = 2 * math.pi / (alpha_period * s)
     alphas = (
         SmoothStep(s, order),
         SmoothStep(s, order, ModulatingFunction.sin_power(omega, 1)),
