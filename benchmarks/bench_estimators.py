@@ -107,6 +107,37 @@ def time_to_2pct(t: np.ndarray, est: np.ndarray, truth: float) -> float:
 DWELL = {"thermostat": 1.0, "bouncing-ball": 0.9, "rocking-block": 0.8, "friction-pendulum": 5.5}
 
 
+def online_cost(
+    model: str, dt: float, dwell: float, y: np.ndarray, u: np.ndarray, blocks: int = 10
+) -> dict[int, float]:
+    """Online cost per sample [us] with the preset window and with one 10x longer.
+
+    Steady state: blocks of 400 samples after the modulating steps have risen and the
+    filters have left the rise (the estimator then filters its smaller basis); the cost
+    per sample does not depend on the values. The two estimators take turns block by
+    block, so both see the same machine; the fastest block of each is its cost (the
+    others carry the machine's noise).
+    """
+    streams = {}
+    for mult in (1, 10):
+        est = make_estimator(model, dt, dwell=dwell * mult)
+        warm = est.core.n_switch
+        n_on = warm + blocks * 400
+        y_on, u_on = np.resize(y, n_on), np.resize(u, n_on)
+        uses_input = est.model.uses_input
+        for k in range(warm):
+            est.update(k * dt, y_on[k], u_on[k] if uses_input else None)
+        streams[mult] = (est, warm, y_on, u_on if uses_input else [None] * n_on, [])
+    for b in range(blocks):
+        for est, warm, y_on, u_on, times in streams.values():
+            lo = warm + 400 * b
+            start = time.perf_counter()
+            for k in range(lo, lo + 400):
+                est.update(k * dt, y_on[k], u_on[k])
+            times.append((time.perf_counter() - start) / 400)
+    return {mult: 1e6 * min(s[-1]) for mult, s in streams.items()}
+
+
 def main() -> None:
     """Print the accuracy table and the throughput."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -136,26 +167,7 @@ def main() -> None:
         start = time.perf_counter()
         est.run(tt, yy, uu, every=len(tt), diagnostics=False)
         rate = len(tt) / (time.perf_counter() - start)
-        online_us = {}
-        for mult in (1, 10):
-            est = make_estimator(model, dt, dwell=dwell * mult)
-            # Steady state: time blocks of 400 samples after the modulating steps have
-            # risen and the filters have left the rise (the estimator then filters its
-            # smaller basis); the cost per sample does not depend on the values. The
-            # fastest of 5 blocks is the cost (the others carry the machine's noise).
-            warm = est.core.n_switch
-            n_on = warm + 5 * 400
-            y_on, u_on = np.resize(y, n_on), np.resize(u, n_on)
-            uses_input = est.model.uses_input
-            for k in range(warm):
-                est.update(k * dt, y_on[k], u_on[k] if uses_input else None)
-            blocks = []
-            for lo in range(warm, n_on, 400):
-                start = time.perf_counter()
-                for k in range(lo, lo + 400):
-                    est.update(k * dt, y_on[k], u_on[k] if uses_input else None)
-                blocks.append((time.perf_counter() - start) / 400)
-            online_us[mult] = 1e6 * min(blocks)
+        online_us = online_cost(model, dt, dwell, y, u)
         label = f"{kind} {100 * level:g}%"
         print(
             f"{model:18s} {dwell:9g} {label:>14s} {clean:11.2e} {100 * np.median(errors):7.2f}% "

@@ -447,8 +447,7 @@ class AnnihilationCore:
         if self.n >= self.n_switch:
             bank = self.basis
             bank._take_lists()
-            i = bank.n % bank.H
-            Q = self._fast_step(i, 0.5 * self.dt, t, y, u, G)
+            Q = self._fast_step(bank.n, 0.5 * self.dt, t, y, u, G)
             bank.n += 1
             self.n += 1
             return Q, G
@@ -497,14 +496,14 @@ class AnnihilationCore:
         return Q, G
 
     def _compile_basis_step(self):
-        """Generate ``step(i, half_dt, t, y, u, G) -> Q``: one sample after the rise.
+        """Generate ``step(n, half_dt, t, y, u, G) -> Q``: sample ``n`` after the rise.
 
         The same arithmetic as :meth:`step`'s general path, unrolled for this core
         (:class:`~.filters.StepCode`): the scalar ``g`` functions, the basis signals, one
         sample of the basis bank, only the taps that the square pencil reads, its minors
         and the update of ``G`` (upper triangle, mirrored).
         """
-        code = StepCode(self.basis, "step", "i, half_dt, t, y, u, G")
+        code = StepCode(self.basis, "step", "n, half_dt, t, y, u, G")
         ns: dict = {"cos": math.cos, "sin": math.sin}
         labels = [label for label, _ in self._scalar_g_fns]
         for li, (_label, fn) in enumerate(self._scalar_g_fns):
@@ -520,7 +519,7 @@ class AnnihilationCore:
                 trig_names[b] = f"tr{len(trig_names)}"
                 code.add(f"{trig_names[b]} = {b[0]}({b[1]!r} * t)")
             code.add(f"x{c} = {trig_names[b]} * {g}")
-        code.advance([f"x{c}" for c in range(self.basis.n_channels)], always_started=True)
+        code.advance([f"x{c}" for c in range(self.basis.n_channels)], steady=True)
         q_names: dict[int, str] = {}
         for idx, (k, lag), s, w in self._flat_basis_combos:
             v = code.tap(k, s, lag)

@@ -144,15 +144,16 @@ def _box_power(t: np.ndarray, n: int, width: float) -> np.ndarray:
 class BSplineBank:
     """The filters ``s^k h``, each also delayed by extra lags, on a stream of signals.
 
-    The state is the recent history of every stage: the input, the output of each box
-    and each box's trapezoid increments, ``H`` samples of each (the longest tap's reach,
-    ``max(k D + L + l) + 1``), kept in rings indexed by ``n mod H``. A comb and a delay
-    are then reads of a history (``c_n = x_n - x_{n-D}``, evaluated where it is needed),
-    so there is no other state. :meth:`process` (a chunk, vectorised over samples) and
-    :meth:`step` (one sample, plain floats, straight-line code generated for this bank)
-    evaluate the same recursions in the same order and give the same bits; any chunking
-    gives the bits of one call. The rings move between an array (for :meth:`process`) and
-    lists (for :meth:`step`) when the caller alternates.
+    The state is the recent history of every stage (the input and the output of each
+    box), kept in rings indexed by ``n mod depth``, each as deep as its reads reach: a
+    comb and a delay are reads of a history (``c_n = x_n - x_{n-D}``, evaluated where it
+    is needed), and so is the trapezoid increment ``D`` samples back that each box
+    subtracts (``(z_m + z_{m-1}) dt / 2``, 0 at ``m = 0``). There is no other state.
+    :meth:`process` (a chunk, vectorised over samples) and :meth:`step` (one sample,
+    plain floats, straight-line code generated for this bank) evaluate the same
+    recursions in the same order and give the same bits; any chunking gives the bits of
+    one call. The rings move between arrays (for :meth:`process`) and lists (for
+    :meth:`step`) when the caller alternates.
 
     Args:
         n_channels: Number of signals filtered in parallel.
@@ -187,13 +188,21 @@ class BSplineBank:
         self.taps = [(k, v) for k in self.derivatives for v in self.lags]
         self.n_channels = int(n_channels)
         self.n_box = self.order - min(self.derivatives)
-        reach = max(k * self.d + self.lag + v for k, v in self.taps)
-        self.H = max(reach + 1, self.d + 1, 2)  # samples of history per ring
-        # ring rows: stages 0 .. n_box (0: the input), then the increments of each box
-        self.n_rows = 2 * self.n_box + 1
+        # Depth of each stage's ring: its taps reach k D + L + lag back; a box's input
+        # is read D + 1 back (the old increment), its output 1 back (the running sum).
+        self.depth = []
+        for s in range(self.n_box + 1):
+            reach = [1]
+            if s < self.n_box:
+                reach.append(self.d + 1)
+            k = self.order - s
+            reach += [k * self.d + self.lag + v for kk, v in self.taps if kk == k]
+            self.depth.append(max(reach) + 1)
         # the rings as lists (step's state, filled when step() takes over); generated
         # code holds these very lists, so they only ever change in place
-        self.lists = [[0.0] * self.H for _ in range(self.n_rows * self.n_channels)]
+        self.lists = [
+            [0.0] * self.depth[s] for s in range(self.n_box + 1) for _ in range(self.n_channels)
+        ]
         self._advance = _compile_advance(self)
         self._read_all, self.tap_keys = _compile_reads(self, self.taps)
         self.reset()
@@ -201,54 +210,37 @@ class BSplineBank:
     def reset(self) -> None:
         """Forget all samples (back to ``t = 0``)."""
         self.n = 0
-        self.ring = np.zeros((self.n_rows, self.n_channels, self.H))
+        self.rings = [np.zeros((self.n_channels, depth)) for depth in self.depth]
         self.owner = "array"
-
-    def stage(self, s: int) -> int:
-        """Ring row of stage ``s`` (``s`` boxes applied)."""
-        return s
-
-    def inc_row(self, j: int) -> int:
-        """Ring row of the increments of box ``j``."""
-        return self.n_box + 1 + j
 
     def _take_lists(self) -> None:
         """Hand the rings to :meth:`step` (in place: compiled code holds the lists)."""
         if self.owner != "lists":
-            for ring, values in zip(
-                self.lists, self.ring.reshape(-1, self.H).tolist(), strict=True
-            ):
-                ring[:] = values
+            values = [row for ring in self.rings for row in ring.tolist()]
+            for ring, row in zip(self.lists, values, strict=True):
+                ring[:] = row
             self.owner = "lists"
 
     def _take_array(self) -> None:
         if self.owner != "array":
-            self.ring = np.array(self.lists).reshape(self.n_rows, self.n_channels, self.H)
+            c = self.n_channels
+            self.rings = [np.array(self.lists[s * c : (s + 1) * c]) for s in range(self.n_box + 1)]
             self.owner = "array"
 
-    def advance(self, x) -> int:
-        """One sample of every channel (a sequence of floats); return its ring index.
-
-        The outputs at this sample are then reads of the rings (see :meth:`step`).
-        """
+    def advance(self, x) -> None:
+        """One sample of every channel (a sequence of floats), written into the rings."""
         self._take_lists()
-        i = self.n % self.H
-        self._advance(x, i, self.n > 0, 0.5 * self.dt)
+        self._advance(x, self.n, self.n > 0, self.n > self.d, 0.5 * self.dt)
         self.n += 1
-        return i
 
     def step(self, x) -> dict:
         """One sample of every channel; return ``{key: outputs}`` at this sample."""
-        i = self.advance(x)
-        values = self._read_all(i)
+        self.advance(x)
+        values = self._read_all(self.n - 1)
         out = {}
         for (key, c), v in zip(self.tap_keys, values, strict=True):
             out.setdefault(key, [0.0] * self.n_channels)[c] = v
         return out
-
-    def _linear(self) -> np.ndarray:
-        """The rings in time order, oldest first: ``(rows, channels, H)``."""
-        return self.ring[:, :, (self.n - self.H + np.arange(self.H)) % self.H]
 
     def process(self, x: np.ndarray) -> dict:
         """Filter one chunk ``(n_channels, n)``; return ``{key: (s^k h) * x}`` on it."""
@@ -258,45 +250,52 @@ class BSplineBank:
             raise ValueError(
                 f"x must have shape ({self.n_channels}, n >= 1), actual shape: {x.shape}"
             )
-        n, H, d = x.shape[1], self.H, self.d
-        hist = self._linear()
+        n, d, n0 = x.shape[1], self.d, self.n
         half_dt = 0.5 * self.dt
-        ext = [np.concatenate([hist[0], x], axis=1)]  # stage histories and the chunk
-        incs = []
+        # each stage's history (oldest first) followed by the chunk
+        hist = [
+            ring[:, (n0 - L + np.arange(L)) % L]
+            for ring, L in zip(self.rings, self.depth, strict=True)
+        ]
+        ext = [np.concatenate([hist[0], x], axis=1)]
         for j in range(self.n_box):
-            z = ext[j][:, H:]
-            inc = np.empty_like(z)
-            np.add(z[:, 1:], z[:, :-1], out=inc[:, 1:])
+            L = self.depth[j]
+            z = ext[j]
+            inc = np.empty((self.n_channels, n))
+            np.add(z[:, L + 1 :], z[:, L:-1], out=inc[:, 1:])
             inc[:, 1:] *= half_dt
-            inc[:, 0] = (z[:, 0] + ext[j][:, H - 1]) * half_dt if self.n else 0.0
-            inc_ext = np.concatenate([hist[self.inc_row(j)], inc], axis=1)
-            diff = inc - inc_ext[:, H - d : H - d + n]
-            diff[:, 0] += hist[self.stage(j + 1)][:, -1]
+            inc[:, 0] = (z[:, L] + z[:, L - 1]) * half_dt if n0 else 0.0
+            # the increments D samples back, at samples m = n0 - D + (0 .. n - 1)
+            old = np.empty_like(inc)
+            np.add(z[:, L - d : L - d + n], z[:, L - d - 1 : L - d - 1 + n], out=old)
+            old *= half_dt
+            m0 = n0 - d
+            if m0 <= 0:  # inc_0 = 0 (the first sample), and nothing before it
+                old[:, : min(n, 1 - m0)] = 0.0
+            diff = inc - old
+            diff[:, 0] += hist[j + 1][:, -1]
             np.cumsum(diff, axis=1, out=diff)
-            ext.append(np.concatenate([hist[self.stage(j + 1)], diff], axis=1))
-            incs.append(inc_ext)
+            ext.append(np.concatenate([hist[j + 1], diff], axis=1))
         out = {}
         for k in self.derivatives:
-            v = ext[self.order - k]
+            s = self.order - k
+            v = ext[s]
             for _ in range(k):
                 v = v[:, d:] - v[:, :-d]
             for lag in self.lags:
-                lo = H - k * d - self.lag - lag
+                lo = self.depth[s] - k * d - self.lag - lag
                 out[(k, lag) if self.keyed_by_lag else k] = v[:, lo : lo + n]
-        # keep the last H samples of every history, at their ring positions
-        pos = (self.n + n - H + np.arange(H)) % H
-        for s, e in enumerate(ext):
-            self.ring[self.stage(s)][:, pos] = e[:, -H:]
-        for j, e in enumerate(incs):
-            self.ring[self.inc_row(j)][:, pos] = e[:, -H:]
+        # keep the last depth samples of every history, at their ring positions
+        for ring, e, L in zip(self.rings, ext, self.depth, strict=True):
+            ring[:, (n0 + n - L + np.arange(L)) % L] = e[:, -L:]
         self.n += n
         return out
 
 
-# Straight-line code for one sample of a bank. The rings are lists of H floats (index
-# ``n mod H``; a negative index wraps, so ``r[i - m]`` is the sample ``m`` before) bound
-# once as closure variables; the generated function is built for the bank's lists, which
-# therefore change in place only.
+# Straight-line code for one sample of a bank. Each ring is a list of ``depth`` floats
+# (index ``n mod depth``; a negative index wraps, so ``r[i - m]`` is the sample ``m``
+# before) bound once as a closure variable; the generated function is built for the
+# bank's lists, which therefore change in place only.
 
 
 class StepCode:
@@ -305,51 +304,58 @@ class StepCode:
     Args:
         bank: The bank whose rings (:attr:`BSplineBank.lists`) the code reads and writes.
         name: The function's name.
-        args: Its arguments; they must include ``i`` (the ring index of the sample).
+        args: Its arguments; they must include ``n`` (the index of the current sample).
     """
 
     def __init__(self, bank: BSplineBank, name: str, args: str) -> None:
         self.bank, self.name, self.args = bank, name, args
         self.lines: list[str] = []
         self.rings: set[int] = set()
-        self.offsets: set[int] = set()
+        self.offsets: set[tuple[int, int]] = set()
         self.taps: dict[tuple[int, int, int, int], str] = {}
 
-    def ring(self, row: int, c: int) -> str:
-        """The local name of the ring of a row (stage or increments) and channel."""
-        index = row * self.bank.n_channels + c
+    def ring(self, s: int, c: int) -> str:
+        """The local name of the ring of stage ``s``, channel ``c``."""
+        index = s * self.bank.n_channels + c
         self.rings.add(index)
         return f"r{index}"
 
-    def at(self, offset: int) -> str:
-        """The ring index ``offset`` samples before the current one."""
-        if offset == 0:
-            return "i"
-        self.offsets.add(offset)
-        return f"i_{offset}"
+    def at(self, s: int, offset: int) -> str:
+        """The index, in stage ``s``'s rings, of the sample ``offset`` before the current."""
+        depth = self.bank.depth[s]
+        if not 0 <= offset < depth:
+            raise ValueError(f"offset {offset} outside the ring of depth {depth}")
+        self.offsets.add((depth, offset))
+        return f"i{depth}" if offset == 0 else f"i{depth}_{offset}"
+
+    def read(self, s: int, c: int, offset: int) -> str:
+        """The expression of stage ``s``'s channel ``c`` at ``offset`` samples before."""
+        return f"{self.ring(s, c)}[{self.at(s, offset)}]"
 
     def add(self, line: str) -> None:
         """Append a line of the function's body."""
         self.lines.append(line)
 
-    def advance(self, inputs: list[str], always_started: bool = False) -> None:
+    def advance(self, inputs: list[str], steady: bool = False) -> None:
         """Write one sample (channel ``c``'s value: the expression ``inputs[c]``).
 
-        The same recursion as :meth:`BSplineBank.process`: the trapezoid increment
-        (0 at the first sample, unless ``always_started``), then the running sum less
-        the increment ``D`` samples back.
+        The same recursion as :meth:`BSplineBank.process`: the trapezoid increment (0 at
+        the first sample: the function reads ``started``), then the running sum less
+        the increment ``D`` samples back (0 up to sample ``D``: it reads ``old_ok``).
+        ``steady``: past sample ``D``, both always hold and are not read.
         """
-        bank = self.bank
-        started = "" if always_started else " if started else 0.0"
+        bank, d = self.bank, self.bank.d
+        started = "" if steady else " if started else 0.0"
+        old_ok = "" if steady else " if old_ok else 0.0"
         for c in range(bank.n_channels):
             self.add(f"z = {inputs[c]}")
-            self.add(f"{self.ring(0, c)}[i] = z")
+            self.add(f"{self.read(0, c, 0)} = z")
             for j in range(bank.n_box):
-                zin, inc, out = (self.ring(r, c) for r in (j, bank.inc_row(j), j + 1))
-                self.add(f"inc = (z + {zin}[{self.at(1)}]) * half_dt{started}")
-                self.add(f"{inc}[i] = inc")
-                self.add(f"z = {out}[{self.at(1)}] + (inc - {inc}[{self.at(bank.d)}])")
-                self.add(f"{out}[i] = z")
+                prev, back, back1 = (self.read(j, c, o) for o in (1, d, d + 1))
+                self.add(f"inc = (z + {prev}) * half_dt{started}")
+                self.add(f"old = ({back} + {back1}) * half_dt{old_ok}")
+                self.add(f"z = {self.read(j + 1, c, 1)} + (inc - old)")
+                self.add(f"{self.read(j + 1, c, 0)} = z")
 
     def tap(self, k: int, c: int, lag: int) -> str:
         """A local holding ``(s^k h) * x_c`` delayed by ``lag`` samples (computed once)."""
@@ -359,7 +365,7 @@ class StepCode:
         key = (s, c, k, offset)
         if key not in self.taps:
             if k == 0:
-                expr = f"{self.ring(s, c)}[{self.at(offset)}]"
+                expr = self.read(s, c, offset)
             else:
                 a = self._comb(s, c, k - 1, offset)
                 b = self._comb(s, c, k - 1, offset + self.bank.d)
@@ -371,12 +377,18 @@ class StepCode:
 
     def compile(self, returns: str, namespace: dict | None = None):
         """The function, bound to the bank's rings; it returns the expression ``returns``."""
+        depths = sorted({depth for depth, _ in self.offsets})
         text = "\n".join(
             [
                 "def _make(R):",
                 *(f"    r{k} = R[{k}]" for k in sorted(self.rings)),
                 f"    def {self.name}({self.args}):",
-                *(f"        i_{m} = i - {m}" for m in sorted(self.offsets)),
+                *(f"        i{depth} = n % {depth}" for depth in depths),
+                *(
+                    f"        i{depth}_{o} = i{depth} - {o}"
+                    for depth, o in sorted(self.offsets)
+                    if o
+                ),
                 *(f"        {line}" for line in self.lines),
                 f"        return {returns}",
                 f"    return {self.name}",
@@ -388,15 +400,15 @@ class StepCode:
 
 
 def _compile_advance(bank: BSplineBank):
-    """``advance(x, i, started, half_dt)``: write one sample into every ring."""
-    code = StepCode(bank, "advance", "x, i, started, half_dt")
+    """``advance(x, n, started, old_ok, half_dt)``: write sample ``n`` into every ring."""
+    code = StepCode(bank, "advance", "x, n, started, old_ok, half_dt")
     code.advance([f"x[{c}]" for c in range(bank.n_channels)])
     return code.compile("None")
 
 
 def _compile_reads(bank: BSplineBank, taps):
-    """``read(i)``: every tap of every channel; and their ``(key, channel)`` order."""
-    code = StepCode(bank, "read", "i")
+    """``read(n)``: every tap of every channel at sample ``n``; their ``(key, channel)``."""
+    code = StepCode(bank, "read", "n")
     keys, names = [], []
     for k, lag in taps:
         for c in range(bank.n_channels):

@@ -1,5 +1,6 @@
 """The B-spline filters: exact convolutions, online == batch, chunks, long-run drift."""
 
+import itertools
 import math
 
 import numpy as np
@@ -71,6 +72,27 @@ def test_online_equals_batch_bit_for_bit_and_chunks_equal_one_call():
             parts.append({k: np.stack([out[k] for out in steps], axis=1) for k in ks})
         else:
             parts.append(mixed.process(x[:, lo:hi]))
+    for k in ks:
+        np.testing.assert_array_equal(np.concatenate([p[k] for p in parts], axis=1), batch[k])
+
+
+def test_alternating_within_the_first_knot_gives_the_bits_of_one_call():
+    # the boundaries fall where the first increment (0) and the first one subtracted
+    # D samples later (also 0) are special: samples 0, 1, D - 1, D, D + 1 (D = 7)
+    rng = np.random.default_rng(2)
+    x = rng.normal(size=(2, 60))
+    filt = BSplineFilter(3, 0.07, delay=0.02)
+    ks = [0, 1, 2, 3]
+    batch = bspline_bank(x, 0.01, filt, ks)
+    bank = BSplineBank(2, 0.01, filt, ks)
+    cuts = [0, 1, 2, 7, 8, 9, 15, 60]  # steps take samples 1, D and D + 2 .. 14
+    parts = []
+    for i, (lo, hi) in enumerate(itertools.pairwise(cuts)):
+        if i % 2:
+            steps = [bank.step(list(x[:, n])) for n in range(lo, hi)]
+            parts.append({k: np.stack([out[k] for out in steps], axis=1) for k in ks})
+        else:
+            parts.append(bank.process(x[:, lo:hi]))
     for k in ks:
         np.testing.assert_array_equal(np.concatenate([p[k] for p in parts], axis=1), batch[k])
 
