@@ -264,6 +264,7 @@ class AnnihilationCore:
         self.full = BSplineBank(len(self.signals), self.dt, filt, taps, lags=self.lags)
         self.basis = BSplineBank(len(self.basis_signals), self.dt, filt, taps, lags=self.lags)
         self._fast_step = self._compile_basis_step()
+        self._rise_step = self._compile_rise_step()
         self.reset()
 
     def _post_rise_basis(self) -> None:
@@ -429,7 +430,8 @@ class AnnihilationCore:
 
         From sample :attr:`n_switch` on, one function generated for this core
         (:meth:`_compile_basis_step`) does the whole sample in straight-line code; before
-        it, the modulating functions are evaluated and the full signal set filtered.
+        it, the modulating functions are evaluated here and the full signal set goes
+        through another (:meth:`_compile_rise_step`).
 
         Returns:
             The pencil ``Q`` of the square rows at this sample as a flat list (index
@@ -460,38 +462,12 @@ class AnnihilationCore:
                 trig = math.cos(b[1] * t) if b[0] == "cos" else math.sin(b[1] * t)
                 zb.append(trig * g[label])
         self.basis.advance(zb)
-        n_rows, n_cols = self.n_square, self.n_cols
-        Q = [0.0] * (self.n_groups * n_rows * n_cols)
         alpha = [scalar_derivatives(a, t, self._top) for a in self.config.alphas]
-        lagged = self.full.step([alpha[j][m] * g[label] for label, j, m in self.signals])
-        for idx, key, s, w in self._flat_combos:
-            Q[idx] = Q[idx] + w * lagged[key][s]
-
-        def q(p: int, r: int, j: int) -> float:
-            return Q[(p * n_rows + r) * n_cols + j]
-
-        V = []
-        for r1, r2, c1, c2 in self.minors:
-            row = []
-            for p, qq in self.monomials:
-                if p == qq:
-                    row.append(q(p, r1, c1) * q(p, r2, c2) - q(p, r1, c2) * q(p, r2, c1))
-                else:
-                    row.append(
-                        q(p, r1, c1) * q(qq, r2, c2)
-                        + q(qq, r1, c1) * q(p, r2, c2)
-                        - q(p, r1, c2) * q(qq, r2, c1)
-                        - q(qq, r1, c2) * q(p, r2, c1)
-                    )
-            V.append(row)
-        m = len(self.monomials)
-        for a in range(m):
-            for b in range(a, m):
-                inc_ab = V[0][a] * V[0][b]
-                for row in V[1:]:
-                    inc_ab = inc_ab + row[a] * row[b]
-                G[a][b] = G[a][b] + inc_ab
-                G[b][a] = G[a][b]
+        x = [alpha[j][m] * g[label] for label, j, m in self.signals]
+        bank = self.full
+        bank._take_lists()
+        Q = self._rise_step(x, bank.n, bank.n > 0, bank.n > bank.d, 0.5 * self.dt, G)
+        bank.n += 1
         self.n += 1
         return Q, G
 
@@ -520,8 +496,23 @@ class AnnihilationCore:
                 code.add(f"{trig_names[b]} = {b[0]}({b[1]!r} * t)")
             code.add(f"x{c} = {trig_names[b]} * {g}")
         code.advance([f"x{c}" for c in range(self.basis.n_channels)], steady=True)
+        return self._compile_pencil(code, self._flat_basis_combos, ns)
+
+    def _compile_rise_step(self):
+        """Generate ``step(x, n, started, old_ok, half_dt, G) -> Q`` for the rise.
+
+        Before :attr:`n_switch`: the full signal set ``x`` (every ``alpha_j^(m) g`` at
+        this sample, computed by the caller) through the full bank, then the pencil as
+        in :meth:`_compile_basis_step`.
+        """
+        code = StepCode(self.full, "step", "x, n, started, old_ok, half_dt, G")
+        code.advance([f"x[{c}]" for c in range(self.full.n_channels)])
+        return self._compile_pencil(code, self._flat_combos, {})
+
+    def _compile_pencil(self, code: StepCode, combos: list, ns: dict):
+        """Finish a generated step: the square pencil's taps, ``Q``, its minors, ``G``."""
         q_names: dict[int, str] = {}
-        for idx, (k, lag), s, w in self._flat_basis_combos:
+        for idx, (k, lag), s, w in combos:
             v = code.tap(k, s, lag)
             if idx not in q_names:
                 q_names[idx] = f"q{idx}"
