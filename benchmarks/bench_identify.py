@@ -8,8 +8,11 @@ the CRLB for Gaussian noise of the same std with the instants known, and the
 refined/CRLB and oracle/CRLB ratios; the CRLB with the instants unknown too (CRLB_t,
 the bound for an estimator that times the switches itself) and refined/CRLB_t; switch
 detection recall, false alarms (per true instant), median and 90th-percentile timing
-error in sample periods; the worst seed's excess of the refined error over stage 1's,
-in CRLB units; the refined error on noise-free data. Runs on all cores.
+error in sample periods, and the least median timing error an unbiased estimator can
+reach (0.674 x the Cramér-Rao bound of the instants, :func:`switch_time_crlb`; for the
+plants whose instants are free in the model); the worst seed's excess of the refined
+error over stage 1's, in CRLB units; the refined error on noise-free data. Runs on all
+cores.
 
 Run: ``python benchmarks/bench_identify.py [--seeds 20] [--rates low|high|both]``.
 """
@@ -30,8 +33,9 @@ import bench_estimators as be
 
 from impulsive_gym.envs.rollout import relative_noise, rollout
 from impulsive_gym.estimators import identify
+from impulsive_gym.estimators.online import EVENT_KINDS
 from impulsive_gym.estimators.presets import DESIGN, design, model_description
-from impulsive_gym.estimators.refine import crlb, naive_fit, oracle_fit
+from impulsive_gym.estimators.refine import crlb, naive_fit, oracle_fit, switch_time_crlb
 from impulsive_gym.estimators.segments import segment_model
 
 RATES = {
@@ -99,6 +103,8 @@ def one(task):
         "false": false,
         "timing": [e / dt for e in errs],
     }
+    if model not in EVENT_KINDS:  # instants free in the model: their own bound
+        out["timing_bound"] = (switch_time_crlb(seg, t, y, u, true, [truth], std) / dt).tolist()
     if seed == 0:
         clean = identify(model, t, y, u, dwell=dwell)
         out["clean"] = clean.params[name] / truth - 1
@@ -134,7 +140,7 @@ def main() -> None:
         + " ".join(f"{c + ' %':>10s}" for c in cols)
         + f" {'CRLB %':>8s} {'ref/CRLB':>8s} {'orc/CRLB':>8s} {'CRLB_t %':>8s} {'ref/CRLB_t':>10s}"
         f" {'recall':>7s} {'false':>6s}"
-        f" {'t50 [dt]':>8s} {'t90 [dt]':>8s} {'worst':>6s} {'clean':>9s}"
+        f" {'t50 [dt]':>8s} {'t90 [dt]':>8s} {'t50 bound':>9s} {'worst':>6s} {'clean':>9s}"
     )
     for m in args.models:
         for dt in rates[m]:
@@ -148,6 +154,11 @@ def main() -> None:
             timing = [e for r in rs for e in r["timing"]]
             worst = max((abs(r["refined"]) - abs(r["stage1"])) / r["crlb"] for r in rs)
             clean = next((r["clean"] for r in rs if "clean" in r), math.nan)
+            # median |timing error| of an unbiased estimator with Gaussian errors at the
+            # bound: 0.674 x its std (median over the switches); "-" where the model
+            # places the switches (theta = 0, y' = 0), which the bound does not describe
+            bounds = [b for r in rs for b in r.get("timing_bound", [])]
+            t_bound = f"{0.674 * np.median(bounds):9.2f}" if bounds else f"{'-':>9s}"
             case = be.CASES[m]
             label = f"{case.noise[:5]} {100 * case.level:g}%"
             print(
@@ -156,7 +167,7 @@ def main() -> None:
                 + f" {bound:8.3f} {rmse['refined'] / bound:8.2f} {rmse['oracle'] / bound:8.2f}"
                 f" {bound_t:8.3f} {rmse['refined'] / bound_t:10.2f}"
                 f" {recall:6.1f}% {false:5.1f}% {np.median(timing):8.2f}"
-                f" {np.percentile(timing, 90):8.2f} {worst:6.2f} {clean:9.1e}"
+                f" {np.percentile(timing, 90):8.2f} {t_bound} {worst:6.2f} {clean:9.1e}"
             )
     print(f"({args.seeds} seeds, {wall:.0f} s wall on {args.workers} workers)")
 

@@ -23,7 +23,15 @@ from .model import ModelDescription, Term
 from .modulating import ModulatingFunction
 from .online import OnlineEstimate, OnlineEventDetector, OnlineIdentifier
 from .presets import MODELS, make_estimator, model_description
-from .refine import RefineError, SegmentFit, crlb, fit_segments, naive_fit, oracle_fit
+from .refine import (
+    RefineError,
+    SegmentFit,
+    crlb,
+    fit_segments,
+    naive_fit,
+    oracle_fit,
+    switch_time_crlb,
+)
 from .segments import SegmentModel, segment_model
 from .switching import (
     Detection,
@@ -68,5 +76,6 @@ __all__ = [
     "naive_fit",
     "oracle_fit",
     "segment_model",
+    "switch_time_crlb",
     "velocity_reversals",
 ]

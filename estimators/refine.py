@@ -478,6 +478,37 @@ def crlb(
     Returns:
         ``{name: bound on the std}``.
     """
+    cov = _crlb_covariance(model, t, y_clean, u, switch_times, theta, noise_std, free_times)
+    return {name: float(math.sqrt(cov[i, i])) for i, name in enumerate(model.theta)}
+
+
+def switch_time_crlb(
+    model: SegmentModel,
+    t: np.ndarray,
+    y_clean: np.ndarray,
+    u: np.ndarray | None,
+    switch_times: Sequence[float],
+    theta: Sequence[float] | dict,
+    noise_std: float,
+) -> np.ndarray:
+    """Cramér-Rao bound on the std of each switch instant [s], the instants unknown.
+
+    The same Fisher information as :func:`crlb` with ``free_times=True`` (the unknowns,
+    the initial state, one jump or level per switch and the instants all estimated);
+    the bound of an unbiased estimator that times the switches from the output alone.
+    For Gaussian errors the median absolute timing error is then at least ``0.674``
+    times it. Arguments as :func:`crlb`.
+
+    Returns:
+        The bound of each instant [s], shape ``(len(switch_times),)``.
+    """
+    cov = _crlb_covariance(model, t, y_clean, u, switch_times, theta, noise_std, True)
+    n_k = len(switch_times)
+    return np.sqrt(np.diag(cov)[len(cov) - n_k :]) if n_k else np.empty(0)
+
+
+def _crlb_covariance(model, t, y_clean, u, switch_times, theta, noise_std, free_times):
+    """Inverse Fisher information of every parameter (order of :func:`~.segments.pack`)."""
     if not (0 < noise_std < math.inf):
         raise RefineError(f"noise_std must be finite and > 0, actual value: {noise_std!r}")
     fit = fit_segments(model, t, y_clean, u, switch_times, theta, free_times=False, fix_theta=True)
@@ -498,5 +529,4 @@ def crlb(
         time_columns=free_times,
     )
     info = tr.jac.T @ tr.jac / noise_std**2
-    cov = np.linalg.pinv(info)
-    return {name: float(math.sqrt(cov[i, i])) for i, name in enumerate(model.theta)}
+    return np.linalg.pinv(info)

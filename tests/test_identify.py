@@ -14,6 +14,7 @@ from impulsive_gym.estimators.refine import (
     fit_segments,
     naive_fit,
     oracle_fit,
+    switch_time_crlb,
 )
 from impulsive_gym.estimators.segments import pack, segment_model, simulate
 from impulsive_gym.estimators.switching import (
@@ -223,6 +224,27 @@ def test_the_oracle_attains_the_crlb_over_noise_seeds():
     ]
     rmse = math.sqrt(np.mean(np.square(errors)))
     assert 0.7 * bound < rmse < 1.35 * bound
+
+
+def test_switch_time_crlb_is_the_spread_of_fitted_instants():
+    t, y, u, times = record("bouncing-ball", 0.02, 5.0)
+    model = segment_model("bouncing-ball")
+    std = 0.3
+    bound = switch_time_crlb(model, t, y, u, times, [9.81], std)
+    assert bound.shape == (len(times),) and np.all(bound > 0)
+    # linear in the noise std
+    np.testing.assert_allclose(
+        switch_time_crlb(model, t, y, u, times, [9.81], 2 * std), 2 * bound, rtol=1e-9
+    )
+    rng = np.random.default_rng(1)
+    errors = []
+    for _ in range(40):
+        fit = fit_segments(model, t, y + rng.normal(0, std, len(y)), u, times, [9.81])
+        errors.append(fit.switch_times - times)
+    spread = np.sqrt(np.mean(np.square(errors), axis=0))
+    assert np.all((0.6 * bound < spread) & (spread < 1.5 * bound)), (spread, bound)
+    with pytest.raises(RefineError, match="noise_std"):
+        switch_time_crlb(model, t, y, u, times, [9.81], 0.0)
 
 
 def test_fit_rejects_bad_input():
