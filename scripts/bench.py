@@ -52,7 +52,7 @@ def _plants(text: str) -> list[str]:
     show_default=True,
     help="Folder for the CSV, the markdown table and the plots.",
 )
-def bench(seeds, episodes, plants, workers, no_refine, out) -> None:
+def bench(seeds, episodes, workers, no_refine, backend, address, plants, out) -> None:
     """Identifiability of every plant under zero, sine, chirp, PRBS and random inputs.
 
     Each plant runs its scenario (impulsive_gym.agents.evaluation.SCENARIOS: sampling,
@@ -84,7 +84,9 @@ def bench(seeds, episodes, plants, workers, no_refine, out) -> None:
                         )
     start = time.perf_counter()
     check(tasks)
-    results = run_all(tasks, workers or default_workers(), "bench")
+    if address is not None and backend != "ray":
+        raise click.BadParameter("--address needs --backend ray", param_hint="--address")
+    results = run_all(tasks, workers or default_workers(), "bench", backend, address)
     summary, files = write_outputs(results, out, None)
     click.echo(table(summary))
     click.echo("\n" + LEGEND)

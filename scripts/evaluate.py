@@ -79,7 +79,18 @@ def _check_policy(value: str) -> str:
     help="Folder for episodes.csv, summary.{csv,json,md} and the plots.",
 )
 def evaluate(
-    env_id, policies, seeds, episodes, workers, no_refine, noise_std, input_rms, duration, out
+    env_id,
+    policies,
+    seeds,
+    episodes,
+    workers,
+    no_refine,
+    backend,
+    address,
+    noise_std,
+    input_rms,
+    duration,
+    out,
 ) -> None:
     """Run episodes of ENV under each --policy with the online estimator in the loop.
 
@@ -111,7 +122,9 @@ def evaluate(
         for j in range(episodes)
     ]
     check(tasks)
-    results = run_all(tasks, workers or default_workers(), "evaluate")
+    if address is not None and backend != "ray":
+        raise click.BadParameter("--address needs --backend ray", param_hint="--address")
+    results = run_all(tasks, workers or default_workers(), "evaluate", backend, address)
     summary, files = write_outputs(results, out, None)
     click.echo(table(summary))
     click.echo("\n" + LEGEND)

@@ -51,6 +51,20 @@ def episode_options(f):
             is_flag=True,
             help="Skip stage 2 and the naive fit (stage 1 only, much faster).",
         ),
+        click.option(
+            "--backend",
+            type=click.Choice(BACKENDS),
+            default="local",
+            show_default=True,
+            help="local: worker processes here; ray: one Ray task per episode (needs the "
+            "'ray' extra; the same results for the same seeds).",
+        ),
+        click.option(
+            "--address",
+            default=None,
+            help="With --backend ray: the cluster to join (e.g. ray://HEAD:10001 or "
+            "auto); default: a local Ray instance with --workers CPUs.",
+        ),
     ]
     for option in reversed(options):
         f = option(f)
@@ -105,10 +119,37 @@ def _run(task: dict[str, Any]) -> EpisodeResult:
     return run_episode(**task)
 
 
-def run_all(tasks: Sequence[dict[str, Any]], workers: int, desc: str) -> list[EpisodeResult]:
-    """Run ``run_episode(**task)`` for each task, in order, with a progress bar on stderr."""
-    workers = max(1, min(workers, len(tasks)))
+BACKENDS = ("local", "ray")
+
+
+def run_all(
+    tasks: Sequence[dict[str, Any]],
+    workers: int,
+    desc: str,
+    backend: str = "local",
+    address: str | None = None,
+) -> list[EpisodeResult]:
+    """Run ``run_episode(**task)`` for each task, in order, with a progress bar on stderr.
+
+    Args:
+        tasks: Keyword arguments of each episode.
+        workers: Worker processes (``local``), or the CPUs of a local Ray instance.
+        desc: Label of the progress bar.
+        backend: ``"local"`` (a process pool here) or ``"ray"`` (one Ray task an
+            episode, :func:`run_on_ray`).
+        address: The Ray cluster to join (``ray`` only; None: a local instance).
+    """
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, actual value: {backend!r}")
+    if address is not None and backend != "ray":
+        raise ValueError(f"address needs backend='ray', actual backend: {backend!r}")
     bar = tqdm(total=len(tasks), desc=desc, unit="episode", mininterval=0.5, dynamic_ncols=True)
+    if backend == "ray":
+        try:
+            return run_on_ray(tasks, workers, address, bar.update)
+        finally:
+            bar.close()
+    workers = max(1, min(workers, len(tasks)))
     results: list[EpisodeResult] = []
     try:
         if workers == 1:
@@ -123,6 +164,46 @@ def run_all(tasks: Sequence[dict[str, Any]], workers: int, desc: str) -> list[Ep
     finally:
         bar.close()
     return results
+
+
+def run_on_ray(
+    tasks: Sequence[dict[str, Any]],
+    cpus: int,
+    address: str | None = None,
+    progress: Any = None,
+) -> list[EpisodeResult]:
+    """Each episode as a Ray task (1 CPU each), the results in the order of ``tasks``.
+
+    Joins the running Ray instance if this process has one; otherwise starts a local
+    one with ``cpus`` CPUs, or connects to ``address``, and shuts it down afterwards.
+    Every episode is a pure function of its task (its seed included), so the results
+    equal the local backend's. On a cluster, each node needs ``impulsive-gym``
+    installed (the same version); the tasks import it there.
+    """
+    try:
+        import ray
+    except ImportError:
+        raise click.UsageError(
+            "--backend ray needs Ray: pip install 'impulsive-gym[ray]'"
+        ) from None
+    started = not ray.is_initialized()
+    if started:
+        if address is None:
+            ray.init(num_cpus=max(1, cpus), include_dashboard=False, log_to_driver=False)
+        else:
+            ray.init(address=address, log_to_driver=False)
+    try:
+        remote = ray.remote(num_cpus=1)(_run)
+        refs = [remote.remote(task) for task in tasks]
+        results = []
+        for ref in refs:
+            results.append(ray.get(ref))
+            if progress is not None:
+                progress()
+        return results
+    finally:
+        if started:
+            ray.shutdown()
 
 
 def default_workers() -> int:
