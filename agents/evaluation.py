@@ -317,15 +317,30 @@ def _cached_normalizer(model_path: str) -> Callable[[np.ndarray], np.ndarray] | 
     return _normalizer_at(model_path, _stamp(normalizer_path(model_path)))
 
 
+@functools.lru_cache(maxsize=4)
+def _rllib_at(path: str, stamp: int):
+    from .rllib import load_rllib_policy
+
+    return load_rllib_policy(path)
+
+
+def _cached_rllib(path: str):
+    """:func:`~.rllib.load_rllib_policy`, loaded once per version of the checkpoint."""
+    return _rllib_at(path, _stamp(Path(path) / "rllib_checkpoint.json"))
+
+
 def _policy(policy, env, input_rms, horizon, seed) -> Callable[[Any, float], Any]:
     """``(obs, t) -> action`` for a policy name, ``agent:PATH`` or a factory."""
-    if isinstance(policy, str) and policy.startswith("agent:"):
+    if isinstance(policy, str) and policy.startswith(("agent:", "rllib:")):
         if input_rms is not None:
             raise ValueError(
                 f"input_rms applies to the named policies, actual value: {input_rms!r}"
             )
-        agent = _cached_agent(policy[len("agent:") :])
-        normalize = _cached_normalizer(policy[len("agent:") :])
+        kind, _, path = policy.partition(":")
+        if kind == "rllib":
+            agent, normalize = _cached_rllib(path), None
+        else:
+            agent, normalize = _cached_agent(path), _cached_normalizer(path)
         n_agent = agent.observation_space.shape
         n_base = env.env.observation_space.shape
 
@@ -390,7 +405,8 @@ def run_episode(
         env_id: A registered impulsive env.
         policy: A name of :data:`~.policies.POLICIES`, ``"agent:PATH"`` (a saved
             stable-baselines3 model, see :func:`load_agent`; trained on the wrapped or
-            the plain env's observations), or a factory ``env -> policy`` (a callable
+            the plain env's observations), ``"rllib:PATH"`` (an RLlib checkpoint,
+            :func:`~.rllib.load_rllib_policy`), or a factory ``env -> policy`` (a callable
             ``policy(obs, t)`` or an object with SB3's ``predict``).
         seed: Reset seed, also the seed of the policy's random sequences.
         noise_std: Measurement noise std (default: the scenario's second level).

@@ -448,21 +448,28 @@ def train(
     return TrainResult(model_path, int(model.num_timesteps), resumed_from, seconds, evaluation)
 
 
-def evaluate_agent(spec: TrainSpec, model_path: Path, seeds: tuple[int, ...]) -> dict[str, Any]:
+def evaluate_agent(
+    spec: TrainSpec, model_path: Path, seeds: tuple[int, ...], kind: str = "agent"
+) -> dict[str, Any]:
     """The trained agent on held-out seeds.
 
     ``excite``: the identifiability metrics of :func:`~.evaluation.run_episode` with the
     estimator in the loop (medians over the seeds, as ``impulsive-gym evaluate``);
     ``control``: the mean and std of the task's return over one episode per seed.
+    ``kind``: ``"agent"`` (an SB3 model file) or ``"rllib"`` (an RLlib checkpoint).
     """
     if spec.task == "excite":
-        results = [run_episode(spec.env_id, f"agent:{model_path}", seed=s) for s in seeds]
+        results = [run_episode(spec.env_id, f"{kind}:{model_path}", seed=s) for s in seeds]
         row = summarize(results)[0]
         return {"task": "excite", "seeds": list(seeds), **row}
-    from .evaluation import load_agent
+    if kind == "rllib":
+        from .rllib import load_rllib_policy
 
-    agent = load_agent(model_path)
-    normalize = load_normalizer(model_path)
+        agent, normalize = load_rllib_policy(model_path), None
+    else:
+        from .evaluation import load_agent
+
+        agent, normalize = load_agent(model_path), load_normalizer(model_path)
     returns = []
     for s in seeds:
         env = make_env(spec)

@@ -23,15 +23,25 @@ from .report import (
 
 
 def _check_policy(value: str) -> str:
-    if value.startswith("agent:"):
+    if value.startswith(("agent:", "rllib:")):
+        kind, _, path = value.partition(":")
         try:
-            load_agent(value[len("agent:") :])
+            if kind == "agent":
+                load_agent(path)
+            else:
+                from impulsive_gym.agents.rllib import load_rllib_policy
+                from impulsive_gym.agents.training import TrainingError
+
+                try:
+                    load_rllib_policy(path)
+                except TrainingError as exc:  # Ray missing
+                    raise ValueError(str(exc)) from None
         except ValueError as exc:
             raise click.BadParameter(str(exc), param_hint="--policy") from None
         return value
     if value not in POLICIES:
         raise click.BadParameter(
-            f"expected one of {list(POLICIES)} or agent:PATH, actual value: {value!r}",
+            f"expected one of {list(POLICIES)}, agent:PATH or rllib:PATH, actual value: {value!r}",
             param_hint="--policy",
         )
     return value
@@ -51,7 +61,8 @@ def _check_policy(value: str) -> str:
     multiple=True,
     default=("sine",),
     show_default=True,
-    help=f"One of {', '.join(POLICIES)}, or agent:PATH (a saved SB3 model); repeatable.",
+    help=f"One of {', '.join(POLICIES)}, agent:PATH (a saved SB3 model) or rllib:PATH (an "
+    "RLlib checkpoint of 'train --backend rllib'); repeatable.",
 )
 @episode_options
 @click.option(
@@ -102,7 +113,7 @@ def evaluate(
     """
     seed_list = parse_seeds(seeds)
     policies = [_check_policy(p) for p in policies]
-    if input_rms is not None and any(p.startswith("agent:") for p in policies):
+    if input_rms is not None and any(p.startswith(("agent:", "rllib:")) for p in policies):
         raise click.BadParameter(
             f"--input-rms applies to the named policies, not agents, actual value: {input_rms!r}",
             param_hint="--input-rms",

@@ -53,6 +53,26 @@ from impulsive_gym.agents.training import ALGOS, TASKS, TrainingError, resolve, 
     help="Held-out evaluation episodes (seeds 1000, 1001, ...).",
 )
 @click.option("--resume", is_flag=True, help="Continue from the newest checkpoint in --out.")
+@click.option(
+    "--backend",
+    type=click.Choice(("sb3", "rllib")),
+    default="sb3",
+    show_default=True,
+    help="sb3: stable-baselines3 here; rllib: RLlib PPO on Ray (needs the 'ray' extra; "
+    "checkpoint in OUT/checkpoint, evaluate it with --policy rllib:OUT/checkpoint).",
+)
+@click.option(
+    "--address",
+    default=None,
+    help="With --backend rllib: the Ray cluster to join (default: a local instance).",
+)
+@click.option(
+    "--env-runners",
+    type=click.IntRange(min=0),
+    default=0,
+    show_default=True,
+    help="With --backend rllib: remote env runners (0: sample in the driver).",
+)
 @click.option("--progress/--no-progress", default=True, show_default=True)
 @click.option("--tensorboard", is_flag=True, help="Write tensorboard logs to OUT/tb.")
 @click.option(
@@ -72,6 +92,9 @@ def train_cmd(
     checkpoint_freq: int | None,
     eval_episodes: int,
     resume: bool,
+    backend: str,
+    address: str | None,
+    env_runners: int,
     progress: bool,
     tensorboard: bool,
     out: Path,
@@ -82,6 +105,8 @@ def train_cmd(
     one section per env id) and tasks.yml, overridden by --config. A killed run continues
     with the same command and --resume.
     """
+    if backend == "rllib" and algo != "ppo":
+        raise click.UsageError(f"the rllib backend trains PPO only, actual algo: {algo!r}")
     try:
         spec = resolve(
             env_id,
@@ -93,13 +118,34 @@ def train_cmd(
             config=config,
             checkpoint_freq=checkpoint_freq,
         )
+        eval_seeds = tuple(range(1000, 1000 + eval_episodes))
+        if backend == "rllib":
+            from impulsive_gym.agents.rllib import train_rllib
+
+            done = train_rllib(
+                spec,
+                out,
+                resume=resume,
+                env_runners=env_runners,
+                address=address,
+                eval_seeds=eval_seeds,
+            )
+            click.echo(
+                f"{env_id} rllib ppo {task} ({'with' if estimates else 'without'} estimates): "
+                f"{done.timesteps} steps in {done.iterations} iterations, {done.seconds:.0f} s"
+                f" -> {done.checkpoint}"
+            )
+            click.echo((out / "evaluation.json").read_text().rstrip("\n"))
+            return
+        if address is not None or env_runners:
+            raise TrainingError("--address and --env-runners need --backend rllib")
         result = train(
             spec,
             out,
             resume=resume,
             progress_bar=progress,
             tensorboard=tensorboard,
-            eval_seeds=tuple(range(1000, 1000 + eval_episodes)),
+            eval_seeds=eval_seeds,
         )
     except TrainingError as exc:
         raise click.UsageError(str(exc)) from None
