@@ -21,6 +21,7 @@ Needs the ``ray`` extra: ``pip install 'impulsive-gym[ray]'``.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import time
 from pathlib import Path
@@ -28,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from .training import TrainingError, TrainSpec, make_env
+from .training import TrainingError, TrainSpec, check_resumed_config, make_env
 
 CHECKPOINT = "checkpoint"  # the folder under --out that holds the RLlib checkpoint
 MODULE = ("learner_group", "learner", "rl_module", "default_policy")
@@ -38,10 +39,33 @@ def _import_ray():
     try:
         import ray
     except ImportError:
-        raise TrainingError(
-            "the rllib backend needs Ray: pip install 'impulsive-gym[ray]'"
-        ) from None
+        raise TrainingError("this needs Ray: pip install 'impulsive-gym[ray]'") from None
     return ray
+
+
+@contextlib.contextmanager
+def ray_session(cpus: int, address: str | None = None):
+    """This process's Ray instance, or a new one for the block (then shut down after it).
+
+    Args:
+        cpus: CPUs of a new local instance.
+        address: A cluster to join instead (``auto``, ``HOST:PORT``, ``ray://HOST:PORT``).
+
+    Raises:
+        TrainingError: Ray is not installed (naming the extra).
+    """
+    ray = _import_ray()
+    started = not ray.is_initialized()
+    if started:
+        if address is None:
+            ray.init(num_cpus=max(1, cpus), include_dashboard=False, log_to_driver=False)
+        else:
+            ray.init(address=address, log_to_driver=False)
+    try:
+        yield ray
+    finally:
+        if started:
+            ray.shutdown()
 
 
 def env_name(spec: TrainSpec) -> str:
@@ -148,7 +172,7 @@ def train_rllib(
     import torch
     import yaml
 
-    ray = _import_ray()
+    _import_ray()
     from ray.rllib.algorithms.algorithm import Algorithm
 
     torch.set_num_threads(1)
@@ -158,26 +182,12 @@ def train_rllib(
     if resume:
         if not (ckpt / "rllib_checkpoint.json").is_file():
             raise TrainingError(f"nothing to resume: no RLlib checkpoint in {str(ckpt)!r}")
-        if config_path.is_file():
-            before = yaml.safe_load(config_path.read_text())
-            mine = spec.as_dict()
-            # the budget may grow; checkpoint_freq (SB3's) follows it and is unused here
-            same = ("timesteps", "checkpoint_freq")
-            diff = [k for k in mine if k not in same and before.get(k) != mine[k]]
-            if diff:
-                raise TrainingError(
-                    f"--resume with a different config than the checkpointed run's: {diff}"
-                )
+        # the budget may grow; checkpoint_freq (SB3's) follows it and is unused here
+        check_resumed_config(config_path, spec, ("timesteps", "checkpoint_freq"))
     config = ppo_config(spec, env_runners=env_runners)
     out.mkdir(parents=True, exist_ok=True)
     config_path.write_text(yaml.safe_dump({**spec.as_dict(), "backend": "rllib"}, sort_keys=False))
-    started = not ray.is_initialized()
-    if started:
-        if address is None:
-            ray.init(num_cpus=env_runners + 1, include_dashboard=False, log_to_driver=False)
-        else:
-            ray.init(address=address, log_to_driver=False)
-    try:
+    with ray_session(env_runners + 1, address):
         algo = Algorithm.from_checkpoint(str(ckpt.resolve())) if resume else config.build_algo()
         # an iteration samples one batch: n_steps from each of the n_envs
         batch = config.train_batch_size_per_learner
@@ -189,9 +199,6 @@ def train_rllib(
         steps = int(algo.iteration) * batch
         seconds = time.perf_counter() - start
         algo.stop()
-    finally:
-        if started:
-            ray.shutdown()
     from .evaluation import write_json
     from .training import evaluate_agent
 

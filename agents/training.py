@@ -323,6 +323,25 @@ class TrainResult:
     evaluation: dict[str, Any]
 
 
+def check_resumed_config(
+    config_path: Path, spec: TrainSpec, may_change: tuple[str, ...] = ("timesteps",)
+) -> None:
+    """Refuse to resume a run whose ``config.yml`` differs from ``spec`` (but the budget).
+
+    Raises:
+        TrainingError: Naming the keys that differ (a missing file is no difference).
+    """
+    import yaml
+
+    if not Path(config_path).is_file():
+        return
+    before = yaml.safe_load(Path(config_path).read_text())
+    mine = spec.as_dict()
+    diff = [k for k in mine if k not in may_change and before.get(k) != mine[k]]
+    if diff:
+        raise TrainingError(f"--resume with a different config than the checkpointed run's: {diff}")
+
+
 def train(
     spec: TrainSpec,
     out: Path,
@@ -368,14 +387,7 @@ def train(
         if not found:
             raise TrainingError(f"nothing to resume: no checkpoint in {str(ckpt_dir)!r}")
         resumed_from, start_path = found[-1]
-        if config_path.is_file():
-            before = yaml.safe_load(config_path.read_text())
-            mine = spec.as_dict()
-            diff = [k for k in mine if k != "timesteps" and before.get(k) != mine[k]]
-            if diff:
-                raise TrainingError(
-                    f"--resume with a different config than the checkpointed run's: {diff}"
-                )
+        check_resumed_config(config_path, spec)
     if tensorboard:
         try:
             import tensorboard as _  # noqa: F401

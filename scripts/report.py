@@ -119,6 +119,21 @@ def _run(task: dict[str, Any]) -> EpisodeResult:
     return run_episode(**task)
 
 
+_LIMITS: list = []  # keeps a worker's thread-pool limits alive
+
+
+def _one_thread() -> None:
+    """One BLAS/OpenMP thread in this process (a worker of the local backend).
+
+    An episode's linear algebra is on small matrices: every worker running a pool of
+    BLAS threads on 2 cores made a 40-episode sweep 3.2x slower (36.5 s against 11.5 s,
+    measured); Ray's workers get one thread by default.
+    """
+    from threadpoolctl import threadpool_limits
+
+    _LIMITS.append(threadpool_limits(limits=1))
+
+
 BACKENDS = ("local", "ray")
 
 
@@ -153,11 +168,14 @@ def run_all(
     results: list[EpisodeResult] = []
     try:
         if workers == 1:
-            for task in tasks:
-                results.append(_run(task))
-                bar.update()
+            from threadpoolctl import threadpool_limits
+
+            with threadpool_limits(limits=1):
+                for task in tasks:
+                    results.append(_run(task))
+                    bar.update()
         else:
-            with ProcessPoolExecutor(workers) as pool:
+            with ProcessPoolExecutor(workers, initializer=_one_thread) as pool:
                 for res in pool.map(_run, tasks, chunksize=1):
                     results.append(res)
                     bar.update()
@@ -180,30 +198,21 @@ def run_on_ray(
     equal the local backend's. On a cluster, each node needs ``impulsive-gym``
     installed (the same version); the tasks import it there.
     """
+    from impulsive_gym.agents.rllib import ray_session
+    from impulsive_gym.agents.training import TrainingError
+
     try:
-        import ray
-    except ImportError:
-        raise click.UsageError(
-            "--backend ray needs Ray: pip install 'impulsive-gym[ray]'"
-        ) from None
-    started = not ray.is_initialized()
-    if started:
-        if address is None:
-            ray.init(num_cpus=max(1, cpus), include_dashboard=False, log_to_driver=False)
-        else:
-            ray.init(address=address, log_to_driver=False)
-    try:
-        remote = ray.remote(num_cpus=1)(_run)
-        refs = [remote.remote(task) for task in tasks]
-        results = []
-        for ref in refs:
-            results.append(ray.get(ref))
-            if progress is not None:
-                progress()
-        return results
-    finally:
-        if started:
-            ray.shutdown()
+        with ray_session(cpus, address) as ray:
+            remote = ray.remote(num_cpus=1)(_run)
+            refs = [remote.remote(task) for task in tasks]
+            results = []
+            for ref in refs:
+                results.append(ray.get(ref))
+                if progress is not None:
+                    progress()
+            return results
+    except TrainingError as exc:  # Ray missing
+        raise click.UsageError(f"--backend ray: {exc}") from None
 
 
 def default_workers() -> int:

@@ -91,83 +91,26 @@ def test_rllib_ppo_trains_checkpoints_restores_resumes_and_evaluates(ray_local, 
     assert f"rllib:{ckpt}" in table
 
 
+def _fails(args, message):
+    result = CliRunner().invoke(cli, args)
+    assert result.exit_code == 2 and message in result.output, result.output
+
+
 def test_rllib_rejects_other_algorithms_and_missing_checkpoints(ray_local, tmp_path):
-    result = CliRunner().invoke(
-        cli,
-        [
-            "train",
-            "impulsive/Thermostat-v0",
-            "--algo",
-            "sac",
-            "--backend",
-            "rllib",
-            "--timesteps",
-            "64",
-            "--out",
-            str(tmp_path / "a"),
-        ],
-    )
-    assert result.exit_code == 2 and "PPO only" in result.output
-    result = CliRunner().invoke(
-        cli,
-        [
-            "train",
-            "impulsive/Thermostat-v0",
-            "--backend",
-            "rllib",
-            "--resume",
-            "--timesteps",
-            "64",
-            "--out",
-            str(tmp_path / "b"),
-        ],
-    )
-    assert result.exit_code == 2 and "nothing to resume" in result.output
-    result = CliRunner().invoke(
-        cli,
-        [
-            "evaluate",
-            "--env",
-            "impulsive/Thermostat-v0",
-            "--policy",
-            f"rllib:{tmp_path}",
-            "--out",
-            str(tmp_path / "c"),
-        ],
-    )
-    assert result.exit_code == 2 and "no RLlib checkpoint" in result.output
+    train = ["train", "impulsive/Thermostat-v0", "--backend", "rllib", "--timesteps", "64"]
+    _fails([*train, "--algo", "sac", "--out", str(tmp_path / "a")], "PPO only")
+    _fails([*train, "--resume", "--out", str(tmp_path / "b")], "nothing to resume")
+    evaluate = ["evaluate", "--env", "impulsive/Thermostat-v0", "--out", str(tmp_path / "c")]
+    _fails([*evaluate, "--policy", f"rllib:{tmp_path}"], "no RLlib checkpoint")
 
 
 def test_the_ray_options_are_checked_and_a_missing_ray_is_named(tmp_path, monkeypatch):
-    result = CliRunner().invoke(
-        cli,
-        [
-            "evaluate",
-            "--env",
-            "impulsive/Thermostat-v0",
-            "--address",
-            "auto",
-            "--out",
-            str(tmp_path / "a"),
-        ],
-    )
-    assert result.exit_code == 2 and "--address needs --backend ray" in result.output
+    evaluate = ["evaluate", "--env", "impulsive/Thermostat-v0", "--out", str(tmp_path / "a")]
+    _fails([*evaluate, "--address", "auto"], "--address needs --backend ray")
     with pytest.raises(ValueError, match="backend must be one of"):
         run_all([], 1, "x", backend="dask")
     monkeypatch.setitem(sys.modules, "ray", None)  # as if the extra were not installed
     with pytest.raises(click.UsageError, match=r"impulsive-gym\[ray\]"):
         run_all([{"env_id": "impulsive/Thermostat-v0"}], 1, "x", backend="ray")
-    result = CliRunner().invoke(
-        cli,
-        [
-            "train",
-            "impulsive/Thermostat-v0",
-            "--backend",
-            "rllib",
-            "--timesteps",
-            "64",
-            "--out",
-            str(tmp_path / "b"),
-        ],
-    )
-    assert result.exit_code == 2 and "impulsive-gym[ray]" in result.output
+    train = ["train", "impulsive/Thermostat-v0", "--backend", "rllib", "--timesteps", "64"]
+    _fails([*train, "--out", str(tmp_path / "b")], "impulsive-gym[ray]")
