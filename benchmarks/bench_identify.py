@@ -37,6 +37,7 @@ from impulsive_gym.estimators.online import EVENT_KINDS
 from impulsive_gym.estimators.presets import DESIGN, design, model_description
 from impulsive_gym.estimators.refine import crlb, naive_fit, oracle_fit, switch_time_crlb
 from impulsive_gym.estimators.segments import segment_model
+from impulsive_gym.scripts.report import one_thread_per_worker
 
 RATES = {
     "thermostat": (0.02, 0.001),
@@ -124,7 +125,7 @@ def main() -> None:
     tasks = [(m, dt, s) for m in args.models for dt in rates[m] for s in range(args.seeds)]
     start = time.perf_counter()
     results = []
-    with multiprocessing.Pool(args.workers) as pool:
+    with multiprocessing.Pool(args.workers, initializer=one_thread_per_worker) as pool:
         for k, res in enumerate(pool.imap(one, tasks, chunksize=1), start=1):
             results.append(res)
             print(

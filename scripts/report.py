@@ -122,7 +122,7 @@ def _run(task: dict[str, Any]) -> EpisodeResult:
 _LIMITS: list = []  # keeps a worker's thread-pool limits alive
 
 
-def _one_thread() -> None:
+def one_thread_per_worker() -> None:
     """One BLAS/OpenMP thread in this process (a worker of the local backend).
 
     An episode's linear algebra is on small matrices: every worker running a pool of
@@ -175,7 +175,7 @@ def run_all(
                     results.append(_run(task))
                     bar.update()
         else:
-            with ProcessPoolExecutor(workers, initializer=_one_thread) as pool:
+            with ProcessPoolExecutor(workers, initializer=one_thread_per_worker) as pool:
                 for res in pool.map(_run, tasks, chunksize=1):
                     results.append(res)
                     bar.update()
