@@ -256,7 +256,7 @@ def make_env(spec: TrainSpec) -> gym.Env:
         spec.env_id, max_episode_steps=int(task["max_episode_steps"]), **task.get("env_kwargs", {})
     )
     if spec.estimates:
-        env = EstimatorWrapper(env, dwell=task.get("dwell"))
+        env = EstimatorWrapper(env, dwell=task.get("dwell"), known=tuple(task.get("known", ())))
     return env
 
 

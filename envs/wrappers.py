@@ -129,6 +129,9 @@ class EstimatorWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             an :class:`~impulsive_gym.estimators.AnnihilationEstimator` with the env's
             ``dt``, or an :class:`~impulsive_gym.estimators.online.OnlineIdentifier`.
         dwell: Lower bound on the dwell time [s] for the preset (default: the preset's).
+        known: Parameters of the preset given to it at their true values in each
+            episode (:meth:`ImpulsiveEnv.estimands`; e.g. ``("m",)``: the ball's mass
+            weighed, only ``g`` estimated); they leave the observation.
     """
 
     def __init__(
@@ -137,8 +140,11 @@ class EstimatorWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         estimator: AnnihilationEstimator | OnlineIdentifier | None = None,
         *,
         dwell: float | None = None,
+        known: tuple[str, ...] | list[str] = (),
     ) -> None:
-        gym.utils.RecordConstructorArgs.__init__(self, estimator=estimator, dwell=dwell)
+        gym.utils.RecordConstructorArgs.__init__(
+            self, estimator=estimator, dwell=dwell, known=tuple(known)
+        )
         gym.Wrapper.__init__(self, env)
         base = env.unwrapped
         name = getattr(base, "model_name", None)
@@ -149,8 +155,18 @@ class EstimatorWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             )
         self._preset = estimator is None
         self._dwell = dwell
+        self._known = tuple(known)
+        if self._known:
+            if not self._preset:
+                raise ValueError(f"known applies to the preset only, actual value: {known!r}")
+            bad = [k for k in self._known if k not in base.estimands()]
+            if bad:
+                raise ValueError(
+                    f"known must name parameters of the preset {sorted(base.estimands())}, "
+                    f"actual value: {known!r}"
+                )
         # the preset's known constants (the block's alpha, g), rebuilt if a reset redraws them
-        self._kwargs = base.estimator_kwargs() if self._preset else {}
+        self._kwargs = self._preset_kwargs(base) if self._preset else {}
         if isinstance(estimator, OnlineIdentifier):
             ident = estimator
         elif isinstance(estimator, AnnihilationEstimator):
@@ -207,6 +223,14 @@ class EstimatorWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             )
 
     # ------------------------------------------------------------------ helpers
+
+    def _preset_kwargs(self, base: Any) -> dict[str, Any]:
+        """The preset's keyword arguments this episode: known constants and ``known``."""
+        kwargs = dict(base.estimator_kwargs())
+        if self._known:
+            truth = base.estimands()
+            kwargs["known"] = {name: float(truth[name]) for name in self._known}
+        return kwargs
 
     def _feed(self, t: float, y: float, u: float, t_now: float) -> None:
         ident = self.identifier
@@ -268,8 +292,8 @@ class EstimatorWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if self._frozen_at_reset:
             return self._observation(obs), self._info(info)
         base = self.env.unwrapped
-        if self._preset and base.estimator_kwargs() != self._kwargs:
-            self._kwargs = base.estimator_kwargs()
+        if self._preset and self._preset_kwargs(base) != self._kwargs:
+            self._kwargs = self._preset_kwargs(base)
             self.identifier = OnlineIdentifier(
                 base.model_name, base.dt, dwell=self._dwell, **self._kwargs
             )

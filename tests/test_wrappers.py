@@ -263,3 +263,37 @@ def test_preset_follows_redrawn_known_constants():
     for _ in range(300):
         *_, info = env.step(np.zeros(1, np.float32))
     assert info["estimate"].params["p2"] == pytest.approx(4.0, rel=0.1)
+
+
+def test_known_parameters_come_from_the_env_and_leave_the_observation():
+    # the ball's mass weighed: g alone is estimated, with the episode's true m
+    env = EstimatorWrapper(
+        gym.make("impulsive/BouncingBall-v0", randomize={"m": (0.5, 2.0)}, dt=0.01),
+        known=("m",),
+    )
+    assert env.param_names == ("g",)
+    assert env.observation_space.shape == (env.env.observation_space.shape[0] + 3,)
+    for seed in (0, 1):
+        env.reset(seed=seed, options={"y0": 10.0})
+        m = env.unwrapped.params.m
+        assert env.get_wrapper_attr("_kwargs")["known"] == {"m": m}
+        ys, us = [], []
+        for k in range(600):
+            action = np.array([0.5 * math.sin(2.0 * k * 0.01)], dtype=np.float32)
+            *_, info = env.step(action)
+            ys.append(info["y_measured"])
+            us.append(info["input"])
+        # the numbers of the batch estimator told the same mass (the last sample waits)
+        est = make_estimator("bouncing-ball", 0.01, with_input=True, known={"m": m})
+        y = np.array([10.0, *ys[:-1]])
+        batch = est.run(np.arange(600) * 0.01, y, np.array(us)).final
+        assert info["estimate"].params["g"] == pytest.approx(batch.params["g"], rel=1e-9)
+        assert info["estimate"].params["g"] == pytest.approx(9.81, rel=0.05)
+    with pytest.raises(ValueError, match=r"known must name parameters.*'e'"):
+        EstimatorWrapper(gym.make("impulsive/BouncingBall-v0"), known=("e",))
+    with pytest.raises(ValueError, match="preset only"):
+        EstimatorWrapper(
+            gym.make("impulsive/BouncingBall-v0", dt=0.01),
+            make_estimator("bouncing-ball", 0.01, with_input=True),
+            known=("m",),
+        )

@@ -4,7 +4,7 @@
 #   here are the reward's variant and energy weight.
 # control: the plant's own reward under the parameter randomisation given here
 #   (drawn at every reset), the episode length max_episode_steps, and the dwell bound
-#   of the estimator for --estimates.
+#   of the estimator for --estimates (known: parameters given to it at their true values).
 impulsive/Thermostat-v0:
   excite: {variant: truth-free, energy_weight: 0.1}
   control:
@@ -17,6 +17,7 @@ impulsive/BouncingBall-v0:
     env_kwargs: {randomize: {g: [7.0, 12.0], e: [0.6, 0.9]}}
     max_episode_steps: 500
     dwell: 0.5
+    known: [m]  # the mass is weighed (not randomised): --estimates shows g alone
 impulsive/RockingBlock-v0:
   excite: {variant: truth-free, energy_weight: 0.1}
   control:
