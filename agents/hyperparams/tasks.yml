@@ -17,7 +17,6 @@ impulsive/BouncingBall-v0:
     env_kwargs: {randomize: {g: [7.0, 12.0], e: [0.6, 0.9]}}
     max_episode_steps: 500
     dwell: 0.5
-    known: [m]  # the mass is weighed (not randomised): --estimates shows g alone
 impulsive/RockingBlock-v0:
   excite: {variant: truth-free, energy_weight: 0.1}
   control:
