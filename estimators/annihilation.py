@@ -743,8 +743,8 @@ class AnnihilationEstimator:
     ``update`` (one sample, :meth:`AnnihilationCore.step`) and ``run`` (blocks,
     :meth:`AnnihilationCore.process`) share one core, its tables and its state, and give
     the same numbers (tested to 1e-10, also when alternated); the cost per sample is
-    constant, whatever the window length. Several unknowns take the block path in
-    ``update`` too.
+    constant, whatever the window length. With several unknowns ``update`` filters in the
+    same per-sample code and solves the accumulator with numpy.
 
     Args:
         model: The class-(8) model.
@@ -920,18 +920,19 @@ class AnnihilationEstimator:
 
     def update(self, t: float, y: float, u: float | None = None) -> Estimate:
         """Process one sample at time ``t`` [s] (``t = n dt``); return the running estimate."""
+        # the per-sample path: the same checks and arithmetic in plain floats
+        if u is None and self.model.uses_input:
+            raise EstimatorInputError(f"model {self.model.name!r} needs the input u")
+        expected = self.core.n * self.dt
+        if self._off_grid(float(t), expected):
+            raise self._grid_error(self.core.n, t, expected)
+        Q, G = self.core.step(expected, float(y), 0.0 if u is None else float(u))
         if len(self.unknowns) == 1:
-            # the per-sample path: the same checks and arithmetic in plain floats
-            if u is None and self.model.uses_input:
-                raise EstimatorInputError(f"model {self.model.name!r} needs the input u")
-            expected = self.core.n * self.dt
-            if self._off_grid(float(t), expected):
-                raise self._grid_error(self.core.n, t, expected)
-            Q, G = self.core.step(expected, float(y), 0.0 if u is None else float(u))
             return self._estimate_scalar(G, Q)
-        tt, yy, uu = self._check(np.array([t]), np.array([y]), None if u is None else np.array([u]))
-        Q, _ = self.core.process(tt, yy, uu, all_rows=False)
-        return self._estimate(self.core.G, Q)
+        # several unknowns: the accumulator's least squares and Gauss-Newton in numpy
+        core = self.core
+        Q = np.array(Q).reshape(core.n_groups, core.n_square, core.n_cols, 1)
+        return self._estimate(np.array(G), Q)
 
     def run(
         self,
