@@ -38,7 +38,9 @@ the combs after, the classic CIC order, drifts in float64; the interleaved runni
 does not.) The batch realisation (:meth:`BSplineBank.process`, :func:`bspline_bank`)
 evaluates the recursions with ``numpy.cumsum``; the online one (:meth:`BSplineBank.step`)
 evaluates the same recursions, in the same order, one sample at a time, and gives the
-same bits.
+same bits. Both keep the same state, the last samples of every stage (``d_{n-D}`` is
+recomputed from ``x``'s), so the per-sample code (:class:`StepCode`, straight-line
+Python generated for each bank) reads only the taps it needs.
 """
 
 from __future__ import annotations
