@@ -447,10 +447,7 @@ class AnnihilationCore:
         self.last_y, self.last_u = y, u
         G = self._G_list
         if self.n >= self.n_switch:
-            bank = self.basis
-            bank._take_lists()
-            Q = self._fast_step(bank.n, 0.5 * self.dt, t, y, u, G)
-            bank.n += 1
+            Q = self.basis.run(self._fast_step, t, y, u, G)
             self.n += 1
             return Q, G
         g = {label: fn(u, y) for label, fn in self._scalar_g_fns}
@@ -464,22 +461,19 @@ class AnnihilationCore:
         self.basis.advance(zb)
         alpha = [scalar_derivatives(a, t, self._top) for a in self.config.alphas]
         x = [alpha[j][m] * g[label] for label, j, m in self.signals]
-        bank = self.full
-        bank._take_lists()
-        Q = self._rise_step(x, bank.n, bank.n > 0, bank.n > bank.d, 0.5 * self.dt, G)
-        bank.n += 1
+        Q = self.full.run(self._rise_step, x, G)
         self.n += 1
         return Q, G
 
     def _compile_basis_step(self):
-        """Generate ``step(n, half_dt, t, y, u, G) -> Q``: sample ``n`` after the rise.
+        """Generate ``step(n, t, y, u, G) -> Q``: sample ``n`` after the rise.
 
         The same arithmetic as :meth:`step`'s general path, unrolled for this core
         (:class:`~.filters.StepCode`): the scalar ``g`` functions, the basis signals, one
         sample of the basis bank, only the taps that the square pencil reads, its minors
         and the update of ``G`` (upper triangle, mirrored).
         """
-        code = StepCode(self.basis, "step", "n, half_dt, t, y, u, G")
+        code = StepCode(self.basis, "step", "n, t, y, u, G")
         ns: dict = {"cos": math.cos, "sin": math.sin}
         labels = [label for label, _ in self._scalar_g_fns]
         for li, (_label, fn) in enumerate(self._scalar_g_fns):
@@ -499,13 +493,13 @@ class AnnihilationCore:
         return self._compile_pencil(code, self._flat_basis_combos, ns)
 
     def _compile_rise_step(self):
-        """Generate ``step(x, n, started, old_ok, half_dt, G) -> Q`` for the rise.
+        """Generate ``step(n, x, G) -> Q`` for the rise.
 
         Before :attr:`n_switch`: the full signal set ``x`` (every ``alpha_j^(m) g`` at
         this sample, computed by the caller) through the full bank, then the pencil as
         in :meth:`_compile_basis_step`.
         """
-        code = StepCode(self.full, "step", "x, n, started, old_ok, half_dt, G")
+        code = StepCode(self.full, "step", "n, x, G")
         code.advance([f"x[{c}]" for c in range(self.full.n_channels)])
         return self._compile_pencil(code, self._flat_combos, {})
 

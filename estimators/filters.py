@@ -231,9 +231,18 @@ class BSplineBank:
 
     def advance(self, x) -> None:
         """One sample of every channel (a sequence of floats), written into the rings."""
+        self.run(self._advance, x)
+
+    def run(self, fn, *args):
+        """Call ``fn(n, *args)``, code generated for this bank, on sample ``n``; advance.
+
+        ``fn`` is a :class:`StepCode` function over this bank's rings (which it then owns,
+        as lists) that writes one sample into them.
+        """
         self._take_lists()
-        self._advance(x, self.n, self.n > 0, self.n > self.d, 0.5 * self.dt)
+        out = fn(self.n, *args)
         self.n += 1
+        return out
 
     def step(self, x) -> dict:
         """One sample of every channel; return ``{key: outputs}`` at this sample."""
@@ -342,20 +351,24 @@ class StepCode:
         """Write one sample (channel ``c``'s value: the expression ``inputs[c]``).
 
         The same recursion as :meth:`BSplineBank.process`: the trapezoid increment (0 at
-        the first sample: the function reads ``started``), then the running sum less
-        the increment ``D`` samples back (0 up to sample ``D``: it reads ``old_ok``).
-        ``steady``: past sample ``D``, both always hold and are not read.
+        the first sample), then the running sum less the increment ``D`` samples back (0
+        up to sample ``D``), both decided from ``n``; ``steady``: for code that only runs
+        past sample ``D``, where neither exception applies.
         """
         bank, d = self.bank, self.bank.d
+        half_dt = repr(0.5 * bank.dt)
         started = "" if steady else " if started else 0.0"
         old_ok = "" if steady else " if old_ok else 0.0"
+        if not steady:
+            self.add("started = n > 0")
+            self.add(f"old_ok = n > {d}")
         for c in range(bank.n_channels):
             self.add(f"z = {inputs[c]}")
             self.add(f"{self.read(0, c, 0)} = z")
             for j in range(bank.n_box):
                 prev, back, back1 = (self.read(j, c, o) for o in (1, d, d + 1))
-                self.add(f"inc = (z + {prev}) * half_dt{started}")
-                self.add(f"old = ({back} + {back1}) * half_dt{old_ok}")
+                self.add(f"inc = (z + {prev}) * {half_dt}{started}")
+                self.add(f"old = ({back} + {back1}) * {half_dt}{old_ok}")
                 self.add(f"z = {self.read(j + 1, c, 1)} + (inc - old)")
                 self.add(f"{self.read(j + 1, c, 0)} = z")
 
@@ -402,8 +415,8 @@ class StepCode:
 
 
 def _compile_advance(bank: BSplineBank):
-    """``advance(x, n, started, old_ok, half_dt)``: write sample ``n`` into every ring."""
-    code = StepCode(bank, "advance", "x, n, started, old_ok, half_dt")
+    """``advance(n, x)``: write sample ``n`` into every ring."""
+    code = StepCode(bank, "advance", "n, x")
     code.advance([f"x[{c}]" for c in range(bank.n_channels)])
     return code.compile("None")
 
