@@ -845,17 +845,14 @@ class AnnihilationEstimator:
     def _finish(self, th: list[float], se: list[float], gamma: float, zeta: float) -> Estimate:
         """The :class:`Estimate` from the minimiser and its standard errors (plain floats)."""
         params, rel = {}, {}
+        identifiable = self.core.n >= self.min_samples
         for name, value, err in zip(self.unknowns, th, se, strict=True):
             r = err / abs(value) if value else math.inf
             if name in self.report:  # first order: rel(theta^p) = |p| rel(theta)
                 r *= abs(self.report[name][1])
             new, shown = self._reported(name, value)
             params[new], rel[new] = float(shown), r
-        identifiable = (
-            self.core.n >= self.min_samples
-            and all(math.isfinite(v) for v in th)
-            and all(r < self.identifiable_rtol for r in rel.values())
-        )
+            identifiable = identifiable and math.isfinite(value) and r < self.identifiable_rtol
         return Estimate(params, identifiable, rel, gamma, zeta, self.core.n, self.core.n_missing)
 
     def _estimate_scalar(self, G: list[list[float]], Q: list[float]) -> Estimate:
@@ -888,19 +885,7 @@ class AnnihilationEstimator:
             se = math.sqrt(max((f / self._n_eq()) / normal, 0.0))
         except (ZeroDivisionError, ValueError):
             se = math.inf
-        # _finish for one unknown
-        name = self.unknowns[0]
-        rel = se / abs(a) if a else math.inf
-        shown = a
-        if name in self.report:  # first order: rel(theta^p) = |p| rel(theta)
-            name, power = self.report[name]
-            rel *= abs(power)
-            shown = a**power if a else math.inf
-        n = self.core.n
-        identifiable = n >= self.min_samples and a - a == 0 and rel < self.identifiable_rtol
-        return Estimate(
-            {name: shown}, identifiable, {name: rel}, gamma, zeta, n, self.core.n_missing
-        )
+        return self._finish([a], [se], gamma, zeta)
 
     def _gamma_zeta(self, Q: np.ndarray, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         Q = Q[:, : self.core.n_square]
