@@ -329,6 +329,14 @@ def _cached_rllib(path: str):
     return _rllib_at(path, _stamp(Path(path) / "rllib_checkpoint.json"))
 
 
+def cached_policy(policy: str) -> tuple[Any, Callable[[np.ndarray], np.ndarray] | None]:
+    """The model and observation normalisation of ``agent:PATH`` or ``rllib:PATH``."""
+    kind, _, path = policy.partition(":")
+    if kind == "rllib":
+        return _cached_rllib(path), None
+    return _cached_agent(path), _cached_normalizer(path)
+
+
 def _policy(policy, env, input_rms, horizon, seed) -> Callable[[Any, float], Any]:
     """``(obs, t) -> action`` for a policy name, ``agent:PATH`` or a factory."""
     if isinstance(policy, str) and policy.startswith(("agent:", "rllib:")):
@@ -336,11 +344,7 @@ def _policy(policy, env, input_rms, horizon, seed) -> Callable[[Any, float], Any
             raise ValueError(
                 f"input_rms applies to the named policies, actual value: {input_rms!r}"
             )
-        kind, _, path = policy.partition(":")
-        if kind == "rllib":
-            agent, normalize = _cached_rllib(path), None
-        else:
-            agent, normalize = _cached_agent(path), _cached_normalizer(path)
+        agent, normalize = cached_policy(policy)
         n_agent = agent.observation_space.shape
         n_base = env.env.observation_space.shape
 

@@ -36,7 +36,6 @@ from impulsive_gym.envs import ENV_IDS, EstimatorWrapper, ExcitationReward
 
 from .evaluation import (
     SCENARIOS,
-    load_normalizer,
     normalizer_path,
     run_episode,
     summarize,
@@ -474,14 +473,9 @@ def evaluate_agent(
         results = [run_episode(spec.env_id, f"{kind}:{model_path}", seed=s) for s in seeds]
         row = summarize(results)[0]
         return {"task": "excite", "seeds": list(seeds), **row}
-    if kind == "rllib":
-        from .rllib import load_rllib_policy
+    from .evaluation import cached_policy
 
-        agent, normalize = load_rllib_policy(model_path), None
-    else:
-        from .evaluation import load_agent
-
-        agent, normalize = load_agent(model_path), load_normalizer(model_path)
+    agent, normalize = cached_policy(f"{kind}:{model_path}")
     returns = []
     for s in seeds:
         env = make_env(spec)

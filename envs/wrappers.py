@@ -292,8 +292,9 @@ class EstimatorWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if self._frozen_at_reset:
             return self._observation(obs), self._info(info)
         base = self.env.unwrapped
-        if self._preset and self._preset_kwargs(base) != self._kwargs:
-            self._kwargs = self._preset_kwargs(base)
+        kwargs = self._preset_kwargs(base) if self._preset else self._kwargs
+        if kwargs != self._kwargs:
+            self._kwargs = kwargs
             self.identifier = OnlineIdentifier(
                 base.model_name, base.dt, dwell=self._dwell, **self._kwargs
             )

@@ -83,9 +83,7 @@ def bench(seeds, episodes, workers, no_refine, backend, address, plants, out) ->
                             }
                         )
     start = time.perf_counter()
-    check(tasks)
-    if address is not None and backend != "ray":
-        raise click.BadParameter("--address needs --backend ray", param_hint="--address")
+    check(tasks, backend, address)
     results = run_all(tasks, workers or default_workers(), "bench", backend, address)
     summary, files = write_outputs(results, out, None)
     click.echo(table(summary))

@@ -30,12 +30,8 @@ def _check_policy(value: str) -> str:
                 load_agent(path)
             else:
                 from impulsive_gym.agents.rllib import load_rllib_policy
-                from impulsive_gym.agents.training import TrainingError
 
-                try:
-                    load_rllib_policy(path)
-                except TrainingError as exc:  # Ray missing
-                    raise ValueError(str(exc)) from None
+                load_rllib_policy(path)  # Ray missing: a TrainingError, a ValueError
         except ValueError as exc:
             raise click.BadParameter(str(exc), param_hint="--policy") from None
         return value
@@ -132,9 +128,7 @@ def evaluate(
         for seed in seed_list
         for j in range(episodes)
     ]
-    check(tasks)
-    if address is not None and backend != "ray":
-        raise click.BadParameter("--address needs --backend ray", param_hint="--address")
+    check(tasks, backend, address)
     results = run_all(tasks, workers or default_workers(), "evaluate", backend, address)
     summary, files = write_outputs(results, out, None)
     click.echo(table(summary))

@@ -104,8 +104,12 @@ def episode_seed(seed: int, episode: int) -> int:
     return int(np.random.SeedSequence([seed, episode]).generate_state(1)[0])
 
 
-def check(tasks: Sequence[dict[str, Any]]) -> None:
-    """Refuse a batch before any episode runs if one of its tasks is malformed."""
+def check(
+    tasks: Sequence[dict[str, Any]], backend: str = "local", address: str | None = None
+) -> None:
+    """Refuse a batch before any episode runs if one of its tasks, or its backend, is bad."""
+    if address is not None and backend != "ray":
+        raise click.BadParameter("--address needs --backend ray", param_hint="--address")
     for task in tasks:
         try:
             check_episode(**task)
