@@ -31,7 +31,7 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(__file__))
 import bench_estimators as be
 
-from impulsive_gym.envs.rollout import relative_noise, rollout
+from impulsive_gym.envs.rollout import relative_noise, relative_noise_std, rollout
 from impulsive_gym.estimators import identify
 from impulsive_gym.estimators.online import EVENT_KINDS
 from impulsive_gym.estimators.presets import DESIGN, design, model_description
@@ -77,8 +77,7 @@ def one(task):
     model, dt, seed = task
     case = be.CASES[model]
     t, y, u, true = record(model, dt, seed)
-    scale = case.level * np.max(np.abs(y))
-    std = scale if case.noise == "gaussian" else scale / math.sqrt(3)
+    std = relative_noise_std(y, case.level, case.noise)
     noise = relative_noise(np.random.default_rng(seed), y, case.level, case.noise)
     dwell = be.DWELL[model]
     seg = segment_model(model)

@@ -19,7 +19,6 @@ Run: ``python benchmarks/bench_reversal_bound.py [--seeds 3]``.
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import sys
 
@@ -29,6 +28,7 @@ sys.path.insert(0, os.path.dirname(__file__))
 import bench_estimators as be
 import bench_identify as bi
 
+from impulsive_gym.envs.rollout import relative_noise_std
 from impulsive_gym.estimators.refine import fit_segments
 from impulsive_gym.estimators.segments import segment_model, simulate
 
@@ -52,7 +52,7 @@ def bound(dt: float, seed: int) -> np.ndarray:
     """
     case = be.CASES[MODEL]
     t, y, u, true = bi.record(MODEL, dt, seed)
-    sigma = case.level * np.max(np.abs(y)) / math.sqrt(3)  # the uniform noise's std
+    sigma = relative_noise_std(y, case.level, case.noise)
     seg = segment_model(MODEL)
     fit = fit_segments(seg, t, y, u, true, [case.truth], free_times=False, fix_theta=True)
     th, x0, eta = [case.truth], np.array(fit.x0), np.array(fit.eta)

@@ -106,3 +106,13 @@ def relative_noise(rng: np.random.Generator, y: np.ndarray, level: float, kind: 
     if kind == "uniform":
         return rng.uniform(-scale, scale, len(y))
     raise ValueError(f"kind must be 'gaussian' or 'uniform', actual value: {kind!r}")
+
+
+def relative_noise_std(y: np.ndarray, level: float, kind: str) -> float:
+    """The std of :func:`relative_noise` (a uniform half-width ``s`` has std ``s / sqrt 3``)."""
+    scale = float(level * np.max(np.abs(y)))
+    if kind == "gaussian":
+        return scale
+    if kind == "uniform":
+        return scale / math.sqrt(3.0)
+    raise ValueError(f"kind must be 'gaussian' or 'uniform', actual value: {kind!r}")

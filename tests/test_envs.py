@@ -298,7 +298,7 @@ def test_rollout_returns_the_episode_as_arrays():
 
 
 def test_relative_noise_has_the_seed_papers_scale():
-    from impulsive_gym.envs.rollout import relative_noise
+    from impulsive_gym.envs.rollout import relative_noise, relative_noise_std
 
     y = np.concatenate([np.zeros(50_000), [-2.0], np.ones(49_999)])  # max|y| = 2
     gauss = relative_noise(np.random.default_rng(0), y, 0.03, "gaussian")
@@ -307,3 +307,8 @@ def test_relative_noise_has_the_seed_papers_scale():
     assert np.max(np.abs(unif)) <= 0.08 and np.max(np.abs(unif)) > 0.0799
     with pytest.raises(ValueError, match="pink"):
         relative_noise(np.random.default_rng(0), y, 0.03, "pink")
+    # the std it states matches the samples' for both kinds
+    assert np.std(gauss) == pytest.approx(relative_noise_std(y, 0.03, "gaussian"), rel=0.02)
+    assert np.std(unif) == pytest.approx(relative_noise_std(y, 0.04, "uniform"), rel=0.02)
+    with pytest.raises(ValueError, match="pink"):
+        relative_noise_std(y, 0.03, "pink")
