@@ -9,9 +9,9 @@ Every plant of this package follows one time convention, written here once:
 * Between samples the plant is simulated exactly: every impact or switch inside the
   interval is located (in closed form where one exists, otherwise by root finding on a
   tight ODE solution) and applied at its own instant, so it may fall between samples.
-* The measured output is the true output plus measurement noise drawn from the env's
-  ``np_random``; the true output, state and parameters are returned in ``info`` so that
-  estimators can be scored.
+* The measured output is the true output plus measurement noise from a generator seeded
+  at ``reset`` by the env's ``np_random`` (:class:`NoiseStream`); the true output, state
+  and parameters are returned in ``info`` so that estimators can be scored.
 """
 
 from __future__ import annotations
@@ -28,6 +28,45 @@ from gymnasium.error import DependencyNotInstalled
 
 NOISE_KINDS = ("gaussian", "uniform")
 BACKENDS = ("analytic", "pymunk")
+NOISE_BLOCK = 256  # noise samples drawn at a time by a NoiseStream
+
+
+class NoiseStream:
+    """The measurement noise of one episode: a generator of its own, drawn in blocks.
+
+    The noise has its own generator, seeded at ``reset`` by one draw from the env's
+    ``np_random``, so that the draws a plant makes inside an episode (the thermostat's
+    thresholds) and the noise do not interleave in one stream: the noise can then be
+    drawn :data:`NOISE_BLOCK` samples at a time, here and in the vector envs
+    (:mod:`.vector`), with the same values as one draw per sample.
+
+    Args:
+        rng: The env's ``np_random`` (one integer is drawn from it).
+        kind: ``"gaussian"`` or ``"uniform"``.
+        std: Standard deviation of the noise, in the output's units (> 0).
+    """
+
+    def __init__(self, rng: np.random.Generator, kind: str, std: float) -> None:
+        self.rng = np.random.Generator(np.random.PCG64(int(rng.integers(2**63))))
+        self.kind = kind
+        self.std = std
+        self.half_width = math.sqrt(3.0) * std
+        self.values = self.draw()
+        self.pos = 0
+
+    def draw(self) -> np.ndarray:
+        """The next :data:`NOISE_BLOCK` noise samples, in the output's units."""
+        if self.kind == "gaussian":
+            return self.std * self.rng.standard_normal(NOISE_BLOCK)
+        return self.rng.uniform(-self.half_width, self.half_width, NOISE_BLOCK)
+
+    def next(self) -> float:
+        """One noise sample."""
+        if self.pos == NOISE_BLOCK:
+            self.values = self.draw()
+            self.pos = 0
+        self.pos += 1
+        return float(self.values[self.pos - 1])
 
 
 class Event(NamedTuple):
@@ -278,6 +317,7 @@ class ImpulsiveEnv(gym.Env[np.ndarray, Any]):
         self.last_action: Any = None
         self._y_true = 0.0
         self._y_measured = 0.0
+        self._noise: NoiseStream | None = None
         self._screen = None
         self._clock = None
 
@@ -321,6 +361,9 @@ class ImpulsiveEnv(gym.Env[np.ndarray, Any]):
         self.events = []
         self.last_action = None
         self._reset_state(options)
+        self._noise = (
+            NoiseStream(self.np_random, self.noise, self.noise_std) if self.noise_std > 0 else None
+        )
         if self.backend == "pymunk":
             self._sim = self._make_pymunk_sim()  # a fresh Space: no cached impulses survive
         self._y_true = self._true_output()
@@ -406,13 +449,10 @@ class ImpulsiveEnv(gym.Env[np.ndarray, Any]):
         return [e.t for e in self.events if e.impulsive]
 
     def _measure(self, y: float) -> float:
-        """Measured output: the true output plus noise drawn from ``np_random``."""
-        if self.noise_std == 0.0:
+        """Measured output: the true output plus the episode's noise (:class:`NoiseStream`)."""
+        if self._noise is None:
             return y
-        if self.noise == "gaussian":
-            return y + self.noise_std * float(self.np_random.standard_normal())
-        half_width = math.sqrt(3.0) * self.noise_std
-        return y + float(self.np_random.uniform(-half_width, half_width))
+        return y + self._noise.next()
 
     def _info(self, switch_times: list[float], u: Any) -> dict[str, Any]:
         return {
