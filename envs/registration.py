@@ -15,6 +15,7 @@ class EnvInfo(NamedTuple):
     max_episode_steps: int
     backends: tuple[str, ...]
     description: str
+    vector_entry_point: str | None = None
 
 
 ENVS: tuple[EnvInfo, ...] = (
@@ -24,6 +25,7 @@ ENVS: tuple[EnvInfo, ...] = (
         1000,
         ("analytic",),
         "Room heated through a hysteresis thermostat known only by its switching bands.",
+        "impulsive_gym.envs.vector:ThermostatVectorEnv",
     ),
     EnvInfo(
         "impulsive/BouncingBall-v0",
@@ -31,6 +33,7 @@ ENVS: tuple[EnvInfo, ...] = (
         1000,
         ("analytic", "pymunk"),
         "Ball under gravity and a vertical force, inelastic impacts on the floor.",
+        "impulsive_gym.envs.vector:BouncingBallVectorEnv",
     ),
     EnvInfo(
         "impulsive/RockingBlock-v0",
@@ -58,5 +61,6 @@ def register_envs() -> None:
             gym.register(
                 id=info.id,
                 entry_point=info.entry_point,
+                vector_entry_point=info.vector_entry_point,
                 max_episode_steps=info.max_episode_steps,
             )
