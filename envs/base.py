@@ -311,6 +311,7 @@ class ImpulsiveEnv(gym.Env[np.ndarray, Any]):
             )
         self.render_mode = render_mode
         self.params = self.nominal_params
+        self._params_dict = self.params.as_dict()
         self.k = 0
         self.t = 0.0
         self.events: list[Event] = []
@@ -356,6 +357,7 @@ class ImpulsiveEnv(gym.Env[np.ndarray, Any]):
                 )
             params = params.replace(**overrides)
         self.params = params
+        self._params_dict = params.as_dict()
         self.k = 0
         self.t = 0.0
         self.events = []
@@ -457,7 +459,7 @@ class ImpulsiveEnv(gym.Env[np.ndarray, Any]):
     def _info(self, switch_times: list[float], u: Any) -> dict[str, Any]:
         return {
             "t": self.t,
-            "params": self.params.as_dict(),
+            "params": dict(self._params_dict),
             "switch_times": switch_times,
             "state": self._state_dict(),
             "y_true": self._y_true,
@@ -489,6 +491,17 @@ class ImpulsiveEnv(gym.Env[np.ndarray, Any]):
                 )
             return int(value)
         assert isinstance(space, spaces.Box)
+        if (
+            type(action) is np.ndarray
+            and action.shape == (1,)
+            and action.dtype.kind == "f"
+            and space.shape == (1,)
+        ):  # the usual case, without numpy's per-call overhead (the same values)
+            x = float(action[0])
+            if not math.isfinite(x):
+                raise ValueError(f"action must be finite, actual value: {action!r}")
+            low, high = float(space.low[0]), float(space.high[0])
+            return low if x < low else high if x > high else x
         try:
             arr = np.asarray(action, dtype=np.float64)
         except (TypeError, ValueError):
