@@ -6,6 +6,10 @@ of the interval or the first zero of one of the event functions, whichever comes
 solve_ivp locates the event instant by Brent's method on the solver's dense output (to a
 few ulps of the dense output), so with these tolerances it is good to about 1e-12 s, well
 inside the 1e-9 s the plants promise.
+
+The friction pendulum and the rocking block used it until they moved to the Taylor series
+of :mod:`._taylor` (20x faster, and vectorisable); it stays as the independent reference
+against which ``tests/test_taylor.py`` checks that series.
 """
 
 from __future__ import annotations

@@ -7,8 +7,9 @@ Every plant of this package follows one time convention, written here once:
 * The action given to ``step`` is held constant (zero-order hold) over
   ``[t_{k-1}, t_k)``.
 * Between samples the plant is simulated exactly: every impact or switch inside the
-  interval is located (in closed form where one exists, otherwise by root finding on a
-  tight ODE solution) and applied at its own instant, so it may fall between samples.
+  interval is located (in closed form where one exists, otherwise by Newton's method on
+  the flow's Taylor series, :mod:`._taylor`) and applied at its own instant, so it may
+  fall between samples.
 * The measured output is the true output plus measurement noise from a generator seeded
   at ``reset`` by the env's ``np_random`` (:class:`NoiseStream`); the true output, state
   and parameters are returned in ``info`` so that estimators can be scored.

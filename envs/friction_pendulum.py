@@ -6,9 +6,7 @@ import dataclasses
 import math
 from typing import Any, ClassVar
 
-import numpy as np
-
-from ._ode import integrate_segment
+from ._taylor import pendulum_flow
 from .base import ForcedPlantEnv, PlantParams, real_value
 
 MAX_MODE_CHANGES_PER_STEP = 100_000  # safety net; a sample period holds a handful at most
@@ -77,9 +75,11 @@ class FrictionPendulumEnv(ForcedPlantEnv):
     with a dry friction force ``F`` that takes a different level in each direction of motion
     and holds the pendulum still while the drive is too weak to overcome it (see
     *Switching law*). Between friction-mode changes the motion is a smooth pendulum ODE
-    integrated with DOP853 at ``rtol = 1e-12``; every zero of ``y'`` is located by root
-    finding on the dense output and applied at its own instant, so any number of
-    reversals, sticks and breakaways inside one sample period are resolved. In the seed's
+    integrated by its order-12 Taylor series (:mod:`~impulsive_gym.envs._taylor`, a
+    truncation error below 1e-16 rad per sub-step, one sub-step per sample period at the
+    defaults); every zero of ``y'`` is located by Newton's method on the series (to a few
+    ulps) and applied at its own instant, so any number of reversals, sticks and
+    breakaways inside one sample period are resolved. In the seed's
     class (8), differentiating once gives eq. (37),
     ``y''' + (a0 sin y - u)' = sum_j sigma_j delta(t - t_j)``: the friction jumps are the
     impulsive terms, and the estimators recover ``a0`` without knowing ``c1``, ``c2`` or
@@ -279,26 +279,15 @@ class FrictionPendulumEnv(ForcedPlantEnv):
             if self.mode == 0 or t >= t1:
                 break  # stuck: tau is constant until the next step start
             mode = self.mode
-            accel = u + kinetic_friction(p, mode)  # input plus kinetic friction [rad/s^2]
-
-            def rhs(_t: float, x: np.ndarray, accel: float = accel) -> np.ndarray:
-                return np.array([x[1], accel - p.a0 * math.sin(x[0])])
-
-            def velocity(_t: float, x: np.ndarray) -> float:
-                return x[1]
-
             # y' leaves zero in the slip direction; the event is its return to zero.
-            seg = integrate_segment(
-                rhs, t, np.array([self.y, self.y_dot]), t1, events=[(velocity, -mode)]
+            t, self.y, y_dot, hit = pendulum_flow(
+                self.y, self.y_dot, mode, u + kinetic_friction(p, mode), p.a0, t, t1
             )
-            self.y = float(seg.x[0])
-            if seg.event is None:
-                self.y_dot = float(seg.x[1])
-                t = t1
+            if not hit:
+                self.y_dot = y_dot
                 break
-            t = seg.t
             # The slip direction that just ended has acceleration <= 0 here: exclude it.
-            self._set_mode(t, slip_mode(p, self._tau(u), exclude=mode), u, float(seg.x[1]))
+            self._set_mode(t, slip_mode(p, self._tau(u), exclude=mode), u, y_dot)
         else:  # pragma: no cover - the rule forbids zero-length loops
             raise RuntimeError(
                 f"more than {MAX_MODE_CHANGES_PER_STEP} friction-mode changes in one step at t={t0}"

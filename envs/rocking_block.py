@@ -12,9 +12,7 @@ import dataclasses
 import math
 from typing import Any, ClassVar
 
-import numpy as np
-
-from ._ode import Segment, integrate_segment
+from ._taylor import EVENT_IMPACT, EVENT_NONE, block_flow
 from .base import ForcedPlantEnv, PlantParams, real_value
 
 # Safety net against an event loop that does not advance (it cannot happen with
@@ -175,7 +173,8 @@ class RockingBlockEnv(ForcedPlantEnv):
     ## Impact law
 
     At an impact instant ``t_k`` (``theta(t_k) = 0`` reached from either side, located
-    by root finding on a tight DOP853 solution to well under 1e-9 s), the block switches
+    by Newton's method on the order-12 Taylor series of the flow to well under 1e-12 s,
+    see :mod:`~impulsive_gym.envs._taylor`), the block switches
     pivot corner and rocks on through to the other side:
 
     ``theta_dot(t_k^+) = r theta_dot(t_k^-)``,  ``theta(t_k^+) = theta(t_k^-) = 0``
@@ -313,10 +312,10 @@ class RockingBlockEnv(ForcedPlantEnv):
     def _advance(self, u: float, t0: float, t1: float) -> tuple[float, bool]:
         """Simulate exactly over ``[t0, t1]`` with the ground acceleration ``u`` held.
 
-        The flow on one side ``s`` of ``theta = 0`` is integrated by
-        :func:`integrate_segment` with two terminal events, the return to ``theta = 0``
-        (an impact) and ``|theta| = alpha`` (tip-over); the impact law, the rest rule and
-        the uplift rule are applied at their instants and the integration restarts.
+        The flow on one side ``s`` of ``theta = 0`` is integrated by its Taylor series
+        (:meth:`_flow`) to the first of two events, the return to ``theta = 0`` (an
+        impact) and ``|theta| = alpha`` (tip-over); the impact law, the rest rule and the
+        uplift rule are applied at their instants and the integration restarts.
         """
         if self.tipped:
             return 0.0, True
@@ -343,12 +342,10 @@ class RockingBlockEnv(ForcedPlantEnv):
                 self._record(t, "uplift", state, state, impulsive=False)
             else:
                 side = math.copysign(1.0, self.theta if self.theta != 0.0 else self.theta_dot)
-            seg = self._integrate_side(side, ug, p2, alpha, t, t1)
-            t = seg.t
-            theta, theta_dot = float(seg.x[0]), float(seg.x[1])
-            if seg.event is None:
+            t, theta, theta_dot, event = self._flow(side, ug, p2, alpha, t, t1)
+            if event == EVENT_NONE:
                 self.theta, self.theta_dot = theta, theta_dot
-            elif seg.event == 0:  # impact: theta back to 0, switch pivot corner
+            elif event == EVENT_IMPACT:  # theta back to 0: switch pivot corner
                 before = {"theta": theta, "theta_dot": theta_dot}
                 rebound = r * theta_dot
                 self._record(t, "impact", before, {"theta": 0.0, "theta_dot": rebound})
@@ -383,37 +380,25 @@ class RockingBlockEnv(ForcedPlantEnv):
 
         return BlockSim(self)
 
-    def _integrate_side(
+    def _flow(
         self, side: float, ug: float, p2: float, alpha: float, t0: float, t1: float
-    ) -> Segment:
-        """Integrate the rocking about the corner of ``side`` from the current state."""
+    ) -> tuple[float, float, float, int]:
+        """Integrate the rocking about the corner of ``side`` from the current state.
+
+        ``theta'' = -p^2 [sin(P - theta) + (u/g) cos(P - theta)]`` with ``P = side alpha``
+        is ``b sin theta + c cos theta``; :func:`~impulsive_gym.envs._taylor.block_flow`
+        integrates it to ``t1``, the return to ``theta = 0`` (an impact; a start on
+        ``theta = 0`` does not count) or ``|theta| = alpha`` (tip-over).
+
+        Returns:
+            ``(t, theta, theta_dot, event)`` with ``event`` one of ``EVENT_NONE``,
+            ``EVENT_IMPACT``, ``EVENT_TIP`` of :mod:`~impulsive_gym.envs._taylor`.
+        """
         pivot = side * alpha
-        theta0, theta_dot0 = self.theta, self.theta_dot
-
-        def rhs(t: float, x: np.ndarray) -> np.ndarray:
-            phi = pivot - x[0]
-            return np.array([x[1], -p2 * (math.sin(phi) + ug * math.cos(phi))])
-
-        if theta0 == 0.0:
-            # Leaving theta = 0: side * theta / (t - t0) has the same zeros for t > t0 but
-            # starts at side * theta_dot0 >= 0 instead of 0, so a return to 0 inside the
-            # solver's first step is still seen as a downward crossing instead of relying
-            # on solve_ivp choosing a first step shorter than the excursion (a safeguard:
-            # it does in every case tried, down to excursions of 1e-8 s).
-            def back_to_zero(t: float, x: np.ndarray) -> float:
-                if t <= t0:
-                    return side * theta_dot0
-                return side * x[0] / (t - t0)
-        else:
-
-            def back_to_zero(t: float, x: np.ndarray) -> float:
-                return side * x[0]
-
-        def tip(t: float, x: np.ndarray) -> float:
-            return side * x[0] - alpha
-
-        x0 = np.array([theta0, theta_dot0])
-        return integrate_segment(rhs, t0, x0, t1, events=((back_to_zero, -1), (tip, 1)))
+        s_p, c_p = math.sin(pivot), math.cos(pivot)
+        b = p2 * (c_p - ug * s_p)
+        c = -p2 * (s_p + ug * c_p)
+        return block_flow(self.theta, self.theta_dot, side, alpha, b, c, t0, t1)
 
     # ------------------------------------------------------------------ rendering
 

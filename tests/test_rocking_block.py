@@ -166,6 +166,22 @@ def test_quick_return_from_flat_is_not_missed():
     assert hits[0].before["theta_dot"] == pytest.approx(-3e-4, rel=1e-9)
 
 
+def test_dip_below_zero_inside_one_period_is_an_impact():
+    # Falling slowly to theta = 0 while the ground pushes the block back to the right:
+    # theta would dip below 0 at ~5e-4 s and be positive again before the period ends,
+    # with no sign change of theta between the samples. The dip is an impact.
+    env = RockingBlockEnv()
+    env.reset(seed=0, options={"theta0": 1e-6, "theta_dot0": -2e-3})
+    u = -1.5 * G_TAN  # theta'' = p^2 sin(alpha) / 2 > 0 near theta = 0+
+    env.step(u / env.u_max)
+    hits = impacts(env)
+    assert hits, [e.kind for e in env.events]
+    c = 0.5 * P * P * math.sin(ALPHA)
+    t_quadratic = (2e-3 - math.sqrt(4e-6 - 2 * c * 1e-6)) / c  # root of 1e-6 - 2e-3 t + c t^2/2
+    assert hits[0].t == pytest.approx(t_quadratic, rel=1e-3)
+    assert hits[0].before["theta_dot"] == pytest.approx(-2e-3 + c * t_quadratic, rel=1e-3)
+
+
 # ----------------------------------------------------------------------- tipping
 
 
