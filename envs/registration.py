@@ -41,6 +41,7 @@ ENVS: tuple[EnvInfo, ...] = (
         1000,
         ("analytic", "pymunk"),
         "Housner rocking block on an accelerated ground, impacts at each pivot change.",
+        "impulsive_gym.envs.vector:RockingBlockVectorEnv",
     ),
     EnvInfo(
         "impulsive/FrictionPendulum-v0",
@@ -48,6 +49,7 @@ ENVS: tuple[EnvInfo, ...] = (
         1200,
         ("analytic", "pymunk"),
         "Pendulum with asymmetric Coulomb friction and stick-slip, driven by a torque.",
+        "impulsive_gym.envs.vector:FrictionPendulumVectorEnv",
     ),
 )
 

@@ -33,8 +33,11 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from ._taylor import advance_block, advance_pendulum
 from .base import NOISE_BLOCK, ImpulsiveEnv
 from .bouncing_ball import MAX_IMPACTS_PER_STEP, BouncingBallEnv
+from .friction_pendulum import FrictionPendulumEnv
+from .rocking_block import RockingBlockEnv
 from .thermostat import MAX_SWITCHES_PER_STEP, REQUEST_OFF, REQUEST_ON, ThermostatEnv
 
 
@@ -486,16 +489,103 @@ class BouncingBallVectorEnv(ImpulsiveVectorEnv):
         self.y[idx], self.v[idx], self.resting[idx] = y, v, resting
 
 
+class RockingBlockVectorEnv(ImpulsiveVectorEnv):
+    """``num_envs`` rocking blocks (:class:`~.rocking_block.RockingBlockEnv`) together.
+
+    The rocking of every copy is integrated by the Taylor series of the single env
+    (:func:`~._taylor.advance_block`), impacts, rests, uplifts and tip-overs at their
+    own instants; a copy that tips over terminates (and is reset at the next step).
+    Actions: shape ``(num_envs, 1)`` (or ``(num_envs,)``) in ``[-1, 1]``. Arguments: see
+    :class:`ImpulsiveVectorEnv` and the single env.
+    """
+
+    env_class = RockingBlockEnv
+    state_attrs = ("theta", "theta_dot", "tipped")
+
+    def _true_output(self) -> np.ndarray:
+        return self.theta
+
+    def _advance(self, u, t0, t1, active):
+        p = self.params
+        alpha = p["alpha"]
+        theta, theta_dot, tipped, events = advance_block(
+            self.theta,
+            self.theta_dot,
+            self.tipped != 0.0,
+            alpha,
+            p["p"],
+            p["r"],
+            p["g"],
+            p["rest_speed"],
+            u,
+            t0,
+            t1,
+            active,
+        )
+        self.theta, self.theta_dot, self.tipped = theta, theta_dot, tipped.astype(np.float64)
+        for i, event in events:
+            if event.impulsive:
+                self._switch(i, event.t)
+        reward = np.where(tipped, 0.0, 1.0 - (theta / alpha) ** 2)
+        return reward, tipped
+
+
+class FrictionPendulumVectorEnv(ImpulsiveVectorEnv):
+    """``num_envs`` friction pendulums (:class:`~.friction_pendulum.FrictionPendulumEnv`).
+
+    The swings of every copy are integrated by the Taylor series of the single env
+    (:func:`~._taylor.advance_pendulum`), each stick, breakaway and reversal applied at
+    its own instant by the single env's stick-slip rule. Actions: shape
+    ``(num_envs, 1)`` (or ``(num_envs,)``) in ``[-1, 1]``. Arguments: see
+    :class:`ImpulsiveVectorEnv` and the single env.
+    """
+
+    env_class = FrictionPendulumEnv
+    state_attrs = ("y", "y_dot", "mode", "friction")
+
+    def __init__(self, num_envs: int = 1, **kwargs: Any) -> None:
+        super().__init__(num_envs, **kwargs)
+        self.y_ref = self.envs[0].y_ref
+
+    def _true_output(self) -> np.ndarray:
+        return self.y
+
+    def _advance(self, u, t0, t1, active):
+        p = self.params
+        y, y_dot, mode, friction, events = advance_pendulum(
+            self.y,
+            self.y_dot,
+            self.mode.astype(np.int64),
+            self.friction,
+            p["a0"],
+            p["c1"],
+            p["c2"],
+            u,
+            t0,
+            t1,
+            active,
+        )
+        self.y, self.y_dot, self.mode, self.friction = y, y_dot, mode.astype(np.float64), friction
+        for i, event in events:
+            self._switch(i, event.t)
+        reward = -((y - self.y_ref) ** 2 + 0.1 * u * u) * self.dt
+        return reward, np.zeros(self.num_envs, dtype=bool)
+
+
 VECTOR_ENVS: dict[str, type[ImpulsiveVectorEnv]] = {
     "impulsive/Thermostat-v0": ThermostatVectorEnv,
     "impulsive/BouncingBall-v0": BouncingBallVectorEnv,
+    "impulsive/RockingBlock-v0": RockingBlockVectorEnv,
+    "impulsive/FrictionPendulum-v0": FrictionPendulumVectorEnv,
 }
 """The native vector env of each registered id."""
 
 __all__ = [
     "VECTOR_ENVS",
     "BouncingBallVectorEnv",
+    "FrictionPendulumVectorEnv",
     "ImpulsiveVectorEnv",
+    "RockingBlockVectorEnv",
     "ThermostatVectorEnv",
     "time_to_floor",
 ]

@@ -348,7 +348,8 @@ def test_stage_two_reports_both_stages_the_instants_and_the_noise(tmp_path):
     assert len(out["switch_times"]) == len(true)
     assert max(abs(a - b) for a, b in zip(out["switch_times"], true, strict=True)) < 0.01
     assert out["noise_std"] == pytest.approx(0.02, rel=0.2)
-    assert abs(out["params"]["g"] / 9.81 - 1) < 0.01
+    # within 4 of its own standard errors (one noise draw; the error is not a constant)
+    assert abs(out["params"]["g"] / 9.81 - 1) < 4 * out["rel_stderr"]["g"] < 0.05
     assert set(out["params_stage1"]) == {"g"}
     one = estimate_json("bouncing-ball", path, "--stage", 1)
     assert one["stage"] == 1

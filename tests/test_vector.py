@@ -42,11 +42,8 @@ def actions_for(space, n_steps, seed):
     return out
 
 
-@pytest.mark.parametrize("env_id", VECTOR_IDS)
-@pytest.mark.parametrize("noise", ["gaussian", "uniform"])
-def test_copies_follow_the_single_env_across_autoresets(env_id, noise):
-    n, limit, n_steps = 4, 40, 130  # three autoresets of every copy
-    kwargs = {"noise": noise, "noise_std": 0.05, "randomize": RANDOMIZE[env_id]}
+def assert_copies_follow_the_single_env(env_id, kwargs, n=4, limit=40, n_steps=130):
+    """Step ``n`` copies and ``n`` single envs alike; return (switches, terminations)."""
     vec = make_vec(env_id, n, max_episode_steps=limit, **kwargs)
     singles = [gym.make(env_id, max_episode_steps=limit, **kwargs) for _ in range(n)]
     obs, info = vec.reset(seed=11)
@@ -55,7 +52,7 @@ def test_copies_follow_the_single_env_across_autoresets(env_id, noise):
         np.testing.assert_array_equal(obs[i], o)
         assert info["y_measured"][i] == inf["y_measured"]
     ended = [False] * n
-    n_switches = n_resets = 0
+    n_switches = n_resets = n_terminated = 0
     for k, a in enumerate(actions_for(vec.action_space, n_steps, seed=5)):
         obs, reward, term, trunc, info = vec.step(a)
         for i, env in enumerate(singles):
@@ -76,8 +73,25 @@ def test_copies_follow_the_single_env_across_autoresets(env_id, noise):
             if times:
                 np.testing.assert_allclose(info["switch_times"][i], times, rtol=0, atol=1e-12)
             n_switches += len(times)
-    assert n_resets >= 3 * n
+            n_terminated += te
+    assert n_resets >= n * ((n_steps - 1) // (limit + 1))  # each copy autoreset
+    return n_switches, n_terminated
+
+
+@pytest.mark.parametrize("env_id", VECTOR_IDS)
+@pytest.mark.parametrize("noise", ["gaussian", "uniform"])
+def test_copies_follow_the_single_env_across_autoresets(env_id, noise):
+    kwargs = {"noise": noise, "noise_std": 0.05, "randomize": RANDOMIZE[env_id]}
+    n_switches, _ = assert_copies_follow_the_single_env(env_id, kwargs)
     assert n_switches > 0  # the comparison covered events inside periods
+
+
+def test_tipped_blocks_terminate_and_reset_like_the_single_env():
+    kwargs = {"noise_std": 0.01, "u_max": 20.0, "randomize": {"alpha": (0.1, 0.2)}}
+    _, n_terminated = assert_copies_follow_the_single_env(
+        "impulsive/RockingBlock-v0", kwargs, limit=100, n_steps=300
+    )
+    assert n_terminated >= 2  # terminations (not only truncations) were compared
 
 
 @pytest.mark.parametrize("env_id", VECTOR_IDS)
