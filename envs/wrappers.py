@@ -28,7 +28,7 @@ def _finite32(x: float) -> float:
     """A float that fits a float32 observation: NaN -> 0, +-inf -> +-float32 max."""
     if math.isnan(x):
         return 0.0
-    return float(np.clip(x, -_F32_MAX, _F32_MAX))
+    return -_F32_MAX if x < -_F32_MAX else _F32_MAX if x > _F32_MAX else float(x)
 
 
 def _same(a: Any, b: Any) -> bool:

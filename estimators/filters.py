@@ -205,8 +205,8 @@ class BSplineBank:
         self.lists = [
             [0.0] * self.depth[s] for s in range(self.n_box + 1) for _ in range(self.n_channels)
         ]
-        self._advance = _compile_advance(self)
-        self._read_all, self.tap_keys = _compile_reads(self, self.taps)
+        self._advance = self._read_all = None  # per-sample code, generated on first use
+        self.tap_keys: list = []
         self.reset()
 
     def reset(self) -> None:
@@ -231,6 +231,8 @@ class BSplineBank:
 
     def advance(self, x) -> None:
         """One sample of every channel (a sequence of floats), written into the rings."""
+        if self._advance is None:  # batch users (process) never pay for the generation
+            self._advance = _compile_advance(self)
         self.run(self._advance, x)
 
     def run(self, fn, *args):
@@ -247,6 +249,8 @@ class BSplineBank:
     def step(self, x) -> dict:
         """One sample of every channel; return ``{key: outputs}`` at this sample."""
         self.advance(x)
+        if self._read_all is None:
+            self._read_all, self.tap_keys = _compile_reads(self, self.taps)
         values = self._read_all(self.n - 1)
         out = {}
         for (key, c), v in zip(self.tap_keys, values, strict=True):

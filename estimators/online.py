@@ -39,6 +39,8 @@ GATE_MIN_SAMPLES = 200  # samples before the motion gate may open (its noise est
 # threshold is in noise stds, so coefficients within ~10 % only cost a little score.
 DETECT_RTOL = 0.1
 GATE_THRESHOLD = 6.0  # stds of the local slope that count as motion
+_NONE = np.array([])  # no instant decided (shared: never written to)
+_NONE.flags.writeable = False
 
 
 class OnlineEventDetector:
@@ -77,18 +79,25 @@ class OnlineEventDetector:
 
     def update(self, y) -> np.ndarray:
         """Add samples; return the instants [s, from the first sample] they decided."""
-        self.y.extend(np.atleast_1d(np.asarray(y, dtype=np.float64)).tolist())
-        n = len(self.y)
-        if n < 2 * self.L + 1 or (n - 2 * self.L - 1) % max(1, self.L // 2):
-            return np.array([])
-        return self._new(n)
+        if isinstance(y, float):
+            self.y.append(y)
+        else:
+            self.y.extend(np.atleast_1d(np.asarray(y, dtype=np.float64)).tolist())
+        if not self.due(len(self.y)):
+            return _NONE
+        return self.decide(np.asarray(self.y))
+
+    def due(self, n: int) -> bool:
+        """Whether the detector decides at its ``n``-th sample (a block boundary)."""
+        return n >= 2 * self.L + 1 and (n - 2 * self.L - 1) % max(1, self.L // 2) == 0
 
     def finish(self) -> np.ndarray:
         """Instants decided by the last samples."""
-        return self._new(len(self.y)) if len(self.y) >= 2 * self.L + 1 else np.array([])
+        return self.decide(np.asarray(self.y)) if len(self.y) >= 2 * self.L + 1 else np.array([])
 
-    def _new(self, n: int) -> np.ndarray:
-        y = np.asarray(self.y)
+    def decide(self, y: np.ndarray) -> np.ndarray:
+        """The new instants [s] decided on the samples ``y`` (all of them so far)."""
+        n = len(y)
         sigma = self.noise_std
         if sigma is None:
             sigma = max(estimate_noise_std(y[-NOISE_WINDOW:]), 1e-9 * float(np.max(np.abs(y))))
@@ -131,10 +140,18 @@ class MotionGate:
     def update(self, y: float) -> bool:
         """Add a sample; return whether the gate is open."""
         self.y.append(float(y))
-        n, L = len(self.y), self.L
-        if self.open or n < max(2 * L + 1, GATE_MIN_SAMPLES) or n % max(1, L // 2):
+        if self.open or not self.due(len(self.y)):
             return self.open
-        arr = np.asarray(self.y)
+        return self.check(np.asarray(self.y))
+
+    def due(self, n: int) -> bool:
+        """Whether the gate checks at its ``n``-th sample (a block boundary)."""
+        L = self.L
+        return n >= max(2 * L + 1, GATE_MIN_SAMPLES) and n % max(1, L // 2) == 0
+
+    def check(self, arr: np.ndarray) -> bool:
+        """Check the samples ``arr`` (all of them so far); return whether the gate is open."""
+        n, L = len(arr), self.L
         lo = max(0, self.checked - L)
         v = np.correlate(arr[lo:], self.k, "valid")
         sigma = max(estimate_noise_std(arr[-NOISE_WINDOW:]), 1e-9 * float(np.max(np.abs(arr))))
@@ -219,6 +236,7 @@ class OnlineIdentifier:
         self.y: list[float] = []
         self.u: list[float] = []
         self.switch_times: list[float] = []
+        self._switch_tuple: tuple[float, ...] = ()
         self.last: OnlineEstimate | None = None
         self.gate = MotionGate(self.dt, 0.25 * min(self.dwell, 1e3))
         kind = EVENT_KINDS.get(self.name)
@@ -254,7 +272,7 @@ class OnlineIdentifier:
         self.u.append(0.0 if u is None else float(u))
         moved = self.gate.update(y)
         identifiable = bool(est.identifiable and moved)
-        new = np.array([])
+        new = _NONE
         if self.detector is not None:
             if self.name in EVENT_KINDS:
                 new = self.detector.update(y)
@@ -267,13 +285,11 @@ class OnlineIdentifier:
             and all(math.isfinite(v) and v != 0 for v in est.params.values())
         ):
             new = self._start_matched_filter(est.params)
-        self.switch_times.extend(float(x) for x in new)
+        fresh: tuple[float, ...] = ()
+        if len(new):
+            fresh = tuple(float(x) for x in new)
+            self.switch_times.extend(fresh)
+            self._switch_tuple = tuple(self.switch_times)
         since = t - (self.switch_times[-1] if self.switch_times else 0.0)
-        self.last = OnlineEstimate(
-            est,
-            identifiable,
-            tuple(self.switch_times),
-            tuple(float(x) for x in new),
-            max(since, 0.0),
-        )
+        self.last = OnlineEstimate(est, identifiable, self._switch_tuple, fresh, max(since, 0.0))
         return self.last

@@ -212,13 +212,18 @@ class OnlineSwitchDetector:
             weight = np.where(energy > 0, m / energy, 0.0)
         return z, weight
 
-    def _decide(self, j_lo, j_hi, n):
-        """Detections at positions ``[j_lo, j_hi]`` of a record of ``n`` samples so far."""
+    def _decide(self, j_lo, j_hi, n, y_all=None, u_all=None):
+        """Detections at positions ``[j_lo, j_hi]`` of a record of ``n`` samples so far.
+
+        ``y_all`` and ``u_all``: the record (default: the samples added by :meth:`update`).
+        """
         L, w = self.L, self.w
         b = max(0, j_lo - w - L)  # the residual is exact from b + L on (b = 0: the start)
         c_lo, c_hi = max(0, j_lo - w), min(n - 1, j_hi + w)
-        y = np.asarray(self.y[b : min(n, c_hi + L + 1)])
-        u = np.asarray(self.u[b : min(n, c_hi + L + 1)])
+        y_all = self.y if y_all is None else y_all
+        u_all = self.u if u_all is None else u_all
+        y = np.asarray(y_all[b : min(n, c_hi + L + 1)])
+        u = np.asarray(u_all[b : min(n, c_hi + L + 1)])
         r = residual(self.model, self.coefs, y, u, self.dt, self.filt)
         z, weight = self.scores(r, b, c_lo, c_hi, n)
         times, weights, scores = _peaks(
@@ -229,15 +234,30 @@ class OnlineSwitchDetector:
 
     def update(self, y, u=None) -> np.ndarray:
         """Add samples; return the instants [s, from the first sample] decided by them."""
-        y = np.atleast_1d(np.asarray(y, dtype=np.float64))
-        u = np.zeros_like(y) if u is None else np.atleast_1d(np.asarray(u, dtype=np.float64))
-        self.y.extend(y.tolist())
-        self.u.extend(u.tolist())
+        if isinstance(y, float) and (u is None or isinstance(u, float)):  # one sample
+            self.y.append(y)
+            self.u.append(0.0 if u is None else u)
+        else:
+            y = np.atleast_1d(np.asarray(y, dtype=np.float64))
+            u = np.zeros_like(y) if u is None else np.atleast_1d(np.asarray(u, dtype=np.float64))
+            self.y.extend(y.tolist())
+            self.u.extend(u.tolist())
         n = len(self.y)
-        last = n - 1 - self.L - self.w  # positions whose scores and neighbours are known
-        if last - self.next_j + 1 < self.w:  # decide in blocks of half a support
+        if not self.due(n):
             return np.array([])
-        return self._decide(self.next_j, last, n)[0]
+        return self._decide(self.next_j, n - 1 - self.L - self.w, n)[0]
+
+    def due(self, n: int) -> bool:
+        """Whether a record of ``n`` samples completes a block of positions to decide."""
+        last = n - 1 - self.L - self.w  # positions whose scores and neighbours are known
+        return last - self.next_j + 1 >= self.w  # decide in blocks of half a support
+
+    def decide(self, y: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """The instants [s] decided on the record ``y``, ``u`` (all samples so far), if due."""
+        n = len(y)
+        if not self.due(n):
+            return np.array([])
+        return self._decide(self.next_j, n - 1 - self.L - self.w, n, y, u)[0]
 
     def finish(self) -> np.ndarray:
         """Decide the positions left at the end of the record (truncated templates)."""
