@@ -46,6 +46,7 @@ Python generated for each bank) reads only the taps it needs.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import numpy as np
@@ -453,5 +454,15 @@ def bspline_bank(
     x = np.asarray(x, dtype=np.float64)
     flat = x.ndim == 1
     x2 = x[None] if flat else x
-    out = BSplineBank(x2.shape[0], dt, filt, derivatives).process(x2)
+    bank = _cached_bank(x2.shape[0], float(dt), filt, tuple(derivatives))
+    bank.reset()
+    out = bank.process(x2)
     return {k: v[0] if flat else v for k, v in out.items()}
+
+
+@functools.lru_cache(maxsize=64)
+def _cached_bank(
+    n_channels: int, dt: float, filt: BSplineFilter, derivatives: tuple
+) -> BSplineBank:
+    """One bank per design for :func:`bspline_bank` (reset before each use)."""
+    return BSplineBank(n_channels, dt, filt, derivatives)

@@ -181,6 +181,50 @@ class OnlineEstimate:
     time_since_switch: float
 
 
+def may_start_matched_filter(moved: bool, est: Estimate) -> bool:
+    """Whether the matched filter can start: motion and every unknown within DETECT_RTOL."""
+    return (
+        moved
+        and all(r < DETECT_RTOL for r in est.rel_stderr.values())
+        and all(math.isfinite(v) and v != 0 for v in est.params.values())
+    )
+
+
+def start_matched_filter(
+    estimator: AnnihilationEstimator,
+    params: dict[str, float],
+    y: np.ndarray,
+    u: np.ndarray,
+    threshold: float = DEFAULT_THRESHOLD,
+) -> tuple[OnlineSwitchDetector, np.ndarray]:
+    """The matched filter with the estimated coefficients, replayed over ``y``, ``u``.
+
+    Args:
+        estimator: The annihilation estimator whose model and filter the detector uses.
+        params: The reported estimates (the reporting map is undone, e.g. ``m_inv``).
+        y: Every sample so far.
+        u: The inputs held from each.
+        threshold: Detection threshold (stds).
+
+    Returns:
+        The detector, fed with the samples, and the instants [s] they decided.
+    """
+    coefs = dict(estimator.core.known or {})
+    for name in estimator.unknowns:  # undo the reporting map (e.g. m = m_inv^-1)
+        shown, power = estimator.report.get(name, (name, 1.0))
+        coefs[name] = params[shown] ** (1.0 / power)
+    detector = OnlineSwitchDetector(
+        estimator.model,
+        coefs,
+        estimator.dt,
+        estimator.config.filt,
+        estimate_noise_std(y),
+        threshold=threshold,
+        y_scale=y,
+    )
+    return detector, detector.update(y, u)
+
+
 class OnlineIdentifier:
     """Annihilation estimate and switch detection of one plant on a stream of samples.
 
@@ -248,22 +292,10 @@ class OnlineIdentifier:
 
     def _start_matched_filter(self, params: dict[str, float]) -> np.ndarray:
         """Start the matched filter with the current coefficients; replay the samples."""
-        coefs = dict(self.estimator.core.known or {})
-        for name in self.estimator.unknowns:  # undo the reporting map (e.g. m = m_inv^-1)
-            shown, power = self.estimator.report.get(name, (name, 1.0))
-            coefs[name] = params[shown] ** (1.0 / power)
-        y = np.asarray(self.y)
-        sigma = estimate_noise_std(y)
-        self.detector = OnlineSwitchDetector(
-            self.estimator.model,
-            coefs,
-            self.dt,
-            self.estimator.config.filt,
-            sigma,
-            threshold=self.threshold,
-            y_scale=y,
+        self.detector, new = start_matched_filter(
+            self.estimator, params, np.asarray(self.y), np.asarray(self.u), self.threshold
         )
-        return self.detector.update(y, np.asarray(self.u))
+        return new
 
     def update(self, t: float, y: float, u: float | None = None) -> OnlineEstimate:
         """Process the sample at ``t = n dt`` [s]; return the running estimate."""
@@ -278,12 +310,7 @@ class OnlineIdentifier:
                 new = self.detector.update(y)
             else:
                 new = self.detector.update(y, 0.0 if u is None else u)
-        elif (
-            self.name is not None
-            and moved
-            and all(r < DETECT_RTOL for r in est.rel_stderr.values())
-            and all(math.isfinite(v) and v != 0 for v in est.params.values())
-        ):
+        elif self.name is not None and may_start_matched_filter(moved, est):
             new = self._start_matched_filter(est.params)
         fresh: tuple[float, ...] = ()
         if len(new):

@@ -277,14 +277,16 @@ def _peaks(z, b, w, threshold, dt, offset, last, keep=None):
     n = len(a)
     k_lo, k_hi = (offset, offset + n - 1) if keep is None else keep
     cand = np.flatnonzero(a > threshold)
+    cand = cand[(cand + offset >= k_lo) & (cand + offset <= k_hi)]
+    if len(cand):
+        # keep the candidates that are the first maximum of |z| within +-w samples: the
+        # window of i in the padded array starts at i, so i is that maximum iff argmax == w
+        padded = np.concatenate([np.full(w, -np.inf), a, np.full(w, -np.inf)])
+        windows = np.lib.stride_tricks.sliding_window_view(padded, 2 * w + 1)[cand]
+        cand = cand[np.argmax(windows, axis=1) == w]
     times, weights, scores = [], [], []
-    for i in cand:
+    for i in cand.tolist():
         j = offset + i
-        if not k_lo <= j <= k_hi:
-            continue
-        lo, hi = max(0, i - w), min(n, i + w + 1)
-        if int(lo + np.argmax(a[lo:hi])) != i:
-            continue
         delta = 0.0
         if 0 < i < n - 1 and 0 < j < last:
             zm, z0, zp = a[i - 1], a[i], a[i + 1]
