@@ -223,21 +223,7 @@ class AnnihilationCore:
             )
         self.rows = config.rows
         self.n_square = len(config.row_delays)  # rows 0 .. n_square - 1 have e = 0
-        self.combos: list[tuple[int, int, int, int, int, int, float]] = []
-        for term in model.terms:
-            if isinstance(term.coef, str) and term.coef not in known:
-                p, scale = groups.index(term.coef), 1.0
-            else:
-                p = 0
-                scale = known[term.coef] if isinstance(term.coef, str) else float(term.coef)
-            for r, (e, tau) in enumerate(self.rows):
-                lag_i = config.row_delays.index(tau)
-                for j in range(self.n_cols):
-                    for m in range(term.order + 1):
-                        w = scale * (-1) ** m * math.comb(term.order, m)
-                        k = e + term.order - m
-                        s = self.sig_index[(term.label, j, m)]
-                        self.combos.append((p, r, j, k, lag_i, s, w))
+        self.combos = self._term_combos(known)
         # Monomials tilde_theta_p tilde_theta_q, p <= q, and the minors (r1, r2).
         self.monomials = [(p, q) for p in range(self.n_groups) for q in range(p, self.n_groups)]
         # The least squares uses the minors of the square pencil's rows (e = 0): the
@@ -251,10 +237,7 @@ class AnnihilationCore:
         # The square rows' combinations (all that the least squares and gamma read), and
         # their flat indices for the per-sample path (step).
         self.square_combos = [c for c in self.combos if c[1] < self.n_square]
-        self._flat_combos = [
-            ((p * self.n_square + r) * self.n_cols + j, (k, self.lags[lag_i]), s, w)
-            for p, r, j, k, lag_i, s, w in self.square_combos
-        ]
+        self._flat_combos = self._flat(self.square_combos)
         self._g_fns = [(label, model.g_of(label)) for label in model.labels]
         self._scalar_g_fns = [(label, model.scalar_g_of(label)) for label in model.labels]
         self._top = max(m for _, _, m in self.signals)
@@ -306,21 +289,82 @@ class AnnihilationCore:
                 coeffs[(j, m)] = c
         funcs = sorted({b for c in coeffs.values() for b in c}, key=repr)
         self.basis_signals = [(label, b) for label in self.model.labels for b in funcs]
-        index = {sb: i for i, sb in enumerate(self.basis_signals)}
-        merged: dict[tuple, float] = {}
-        for p, r, j, k, lag_i, s, w in self.combos:
-            label, jj, m = self.signals[s]
-            for b, c in coeffs[(jj, m)].items():
-                key = (p, r, j, k, lag_i, index[(label, b)])
-                merged[key] = merged.get(key, 0.0) + w * c
-        self.basis_combos = [(*key, w) for key, w in merged.items() if w != 0.0]
+        self._basis_coeffs = coeffs
+        self.basis_combos = self._basis_combos_of(self.combos)
         self.basis_square_combos = [c for c in self.basis_combos if c[1] < self.n_square]
-        self._flat_basis_combos = [
-            ((p * self.n_square + r) * self.n_cols + j, (k, self.lags[lag_i]), s, w)
-            for p, r, j, k, lag_i, s, w in self.basis_square_combos
-        ]
+        self._flat_basis_combos = self._flat(self.basis_square_combos)
         window = self.config.filt.order * self.knot_samples + self.own_lag + max(self.lags)
         self.n_switch = math.ceil(rise / self.dt) + window + 2
+
+    def _term_combos(self, known: Mapping[str, float]) -> list[tuple]:
+        """The combinations ``(p, r, j, k, lag_i, s, w)`` of every row (eq. 22-23).
+
+        ``Q[p, r, j] = sum w * (s^k h)(t - lags[lag_i]) * signal_s``: the reversed Leibniz
+        rule of each term, its coefficient's group ``p`` (0: known) and scale in ``w``.
+        """
+        groups = ["__known__", *self.unknowns]
+        combos: list[tuple[int, int, int, int, int, int, float]] = []
+        for term in self.model.terms:
+            if isinstance(term.coef, str) and term.coef not in known:
+                p, scale = groups.index(term.coef), 1.0
+            else:
+                p = 0
+                scale = known[term.coef] if isinstance(term.coef, str) else float(term.coef)
+            for r, (e, tau) in enumerate(self.rows):
+                lag_i = self.config.row_delays.index(tau)
+                for j in range(self.n_cols):
+                    for m in range(term.order + 1):
+                        w = scale * (-1) ** m * math.comb(term.order, m)
+                        k = e + term.order - m
+                        s = self.sig_index[(term.label, j, m)]
+                        combos.append((p, r, j, k, lag_i, s, w))
+        return combos
+
+    def _basis_combos_of(self, combos: list[tuple]) -> list[tuple]:
+        """The combinations of the basis signals equal to ``combos`` after the rise."""
+        index = {sb: i for i, sb in enumerate(self.basis_signals)}
+        merged: dict[tuple, float] = {}
+        for p, r, j, k, lag_i, s, w in combos:
+            label, jj, m = self.signals[s]
+            for b, c in self._basis_coeffs[(jj, m)].items():
+                key = (p, r, j, k, lag_i, index[(label, b)])
+                merged[key] = merged.get(key, 0.0) + w * c
+        return [(*key, w) for key, w in merged.items() if w != 0.0]
+
+    def _flat(self, combos: list[tuple]) -> list[tuple]:
+        """Square-row combinations as ``(flat index (p R + r) J + j, (k, lag), s, w)``."""
+        return [
+            ((p * self.n_square + r) * self.n_cols + j, (k, self.lags[lag_i]), s, w)
+            for p, r, j, k, lag_i, s, w in combos
+        ]
+
+    def square_weights(self, known: Mapping[str, float]) -> tuple[list[tuple], list[tuple]]:
+        """The square rows' combinations for other values of the known unknowns.
+
+        The tables the per-sample path reads (:meth:`_compile_rise_step`,
+        :meth:`_compile_basis_step`), computed by the same expressions as this core's
+        own; the structure is this core's, only the weights ``w`` change.
+
+        Args:
+            known: A value for each name of :attr:`known` (no other names).
+
+        Returns:
+            ``(full, basis)``: lists of ``(flat index, (k, lag [samples]), signal, w)``
+            for the full signals (before :attr:`n_switch`) and the basis (after).
+
+        Raises:
+            ValueError: If ``known`` names other unknowns than :attr:`known`.
+        """
+        known = dict(known)
+        if set(known) != set(self.known):
+            raise ValueError(
+                f"known must name the same unknowns as the core's, {sorted(self.known)}, "
+                f"actual names: {sorted(known)}"
+            )
+        combos = self._term_combos(known)
+        square = [c for c in combos if c[1] < self.n_square]
+        basis = [c for c in self._basis_combos_of(combos) if c[1] < self.n_square]
+        return self._flat(square), self._flat(basis)
 
     def reset(self) -> None:
         """Back to ``t = 0``, no samples."""
@@ -575,8 +619,58 @@ def _monomial_jacobian(
     return phi, jac
 
 
+def solve_rows(fn, a: np.ndarray, *rest: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``fn(a, *rest)`` (``np.linalg.solve`` or ``inv``) on a stack, failing row by row.
+
+    numpy raises ``LinAlgError`` for the whole stack when one matrix is singular; here
+    only that row fails (NaN, flagged), the others get the numbers of the stack call
+    (each matrix goes through the same LAPACK call either way). The singular rows are
+    found by ``slogdet`` (one more stack call) and each tried alone, and all rows are
+    tried alone if the stack of the others still fails.
+
+    Args:
+        fn: A stacked ``numpy.linalg`` function of ``(a, *rest)``.
+        a: Square matrices, shape ``(n, k, k)``.
+        rest: Further stacked arguments, first axis ``n``.
+
+    Returns:
+        The result, first axis ``n`` (NaN in failed rows), and the failed rows ``(n,)``.
+    """
+    failed = np.zeros(len(a), dtype=bool)
+    try:
+        return fn(a, *rest), failed
+    except np.linalg.LinAlgError:
+        pass
+    suspect = np.linalg.slogdet(a)[0] == 0
+    out = None
+    if (~suspect).any():
+        try:
+            good = fn(a[~suspect], *(r[~suspect] for r in rest))
+            out = np.full((len(a), *good.shape[1:]), np.nan)
+            out[~suspect] = good
+        except np.linalg.LinAlgError:
+            suspect[:] = True
+    for i in np.flatnonzero(suspect):
+        try:
+            value = fn(a[i], *(r[i] for r in rest))
+        except np.linalg.LinAlgError:
+            failed[i] = True
+            continue
+        if out is None:
+            out = np.full((len(a), *value.shape), np.nan)
+        out[i] = value
+    if out is None:  # every row failed: the shape of a result from a regular matrix
+        out = np.full((len(a), *fn(np.eye(a.shape[-1]), *(r[0] for r in rest)).shape), np.nan)
+    return out, failed
+
+
 def solve_accumulator(
-    G: np.ndarray, monomials: list[tuple[int, int]], n_unknowns: int, iterations: int = 8
+    G: np.ndarray,
+    monomials: list[tuple[int, int]],
+    n_unknowns: int,
+    iterations: int = 8,
+    *,
+    per_row: bool = False,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Minimise ``phi(theta)^T G phi(theta)`` for a stack of accumulators.
 
@@ -589,6 +683,11 @@ def solve_accumulator(
         monomials: The monomial index pairs, ``(0, 0)`` first.
         n_unknowns: ``P``.
         iterations: Gauss-Newton iterations (several unknowns).
+        per_row: Several unknowns: a singular matrix (the linear least squares, a
+            Gauss-Newton step) falls back (to ``lstsq``, to stopping) in its own row only,
+            so each row gets the numbers of a stack of one (:func:`solve_rows`). False:
+            the whole stack falls back, as :meth:`AnnihilationEstimator.run` has always
+            done.
 
     Returns:
         ``theta`` ``(n, P)`` (NaN where ``G`` holds no information), the objective ``f``
@@ -629,18 +728,30 @@ def solve_accumulator(
         rest = np.arange(1, g.shape[1])
         g_rr = g[:, rest][:, :, rest]
         g_r0 = g[:, rest, 0]
-        try:
-            x = np.linalg.solve(g_rr, -g_r0[..., None])[..., 0]
-        except np.linalg.LinAlgError:
-            x = np.stack(
-                [np.linalg.lstsq(a, -b, rcond=None)[0] for a, b in zip(g_rr, g_r0, strict=True)]
-            )
+        if per_row:
+            x, singular = solve_rows(np.linalg.solve, g_rr, -g_r0[..., None])
+            x = x[..., 0]
+            for i in np.flatnonzero(singular):
+                x[i] = np.linalg.lstsq(g_rr[i], -g_r0[i], rcond=None)[0]
+        else:
+            try:
+                x = np.linalg.solve(g_rr, -g_r0[..., None])[..., 0]
+            except np.linalg.LinAlgError:
+                x = np.stack(
+                    [np.linalg.lstsq(a, -b, rcond=None)[0] for a, b in zip(g_rr, g_r0, strict=True)]
+                )
         idx = [monomials.index((0, p + 1)) - 1 for p in range(n_unknowns)]
         th = x[:, idx]
+        active = np.ones(len(th), dtype=bool)  # per_row: the rows still iterating
         for _ in range(iterations):
             phi, jac = _monomial_jacobian(th, monomials)
             grad = np.einsum("nbp,nbc,nc->np", jac, g, phi)
             hess = np.einsum("nbp,nbc,ncq->npq", jac, g, jac)
+            if per_row:
+                step, singular = solve_rows(np.linalg.solve, hess, grad[..., None])
+                active &= ~singular
+                th = np.where(active[:, None], th - step[..., 0], th)
+                continue
             try:
                 step = np.linalg.solve(hess, grad[..., None])[..., 0]
             except np.linalg.LinAlgError:
