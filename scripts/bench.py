@@ -52,7 +52,31 @@ def _plants(text: str) -> list[str]:
     show_default=True,
     help="Folder for the CSV, the markdown table and the plots.",
 )
-def bench(seeds, episodes, workers, no_refine, backend, address, plants, out) -> None:
+@click.option(
+    "--speed",
+    is_flag=True,
+    help="Measure steps per second instead (impulsive_gym.scripts.speed): every plant's "
+    "single, wrapped, vector and pymunk envs and its batch estimator, as ratios to "
+    "Gymnasium's Pendulum-v1 and CartPoleVectorEnv measured in the same run; writes "
+    "OUT/speed.md.",
+)
+@click.option(
+    "--seconds",
+    type=click.FloatRange(min=0.05),
+    default=1.0,
+    show_default=True,
+    help="With --speed: seconds of stepping behind each rate.",
+)
+@click.option(
+    "--num-envs",
+    type=click.IntRange(min=1),
+    default=256,
+    show_default=True,
+    help="With --speed: copies of the native vector envs.",
+)
+def bench(
+    seeds, episodes, workers, no_refine, backend, address, plants, out, speed, seconds, num_envs
+) -> None:
     """Identifiability of every plant under zero, sine, chirp, PRBS and random inputs.
 
     Each plant runs its scenario (impulsive_gym.agents.evaluation.SCENARIOS: sampling,
@@ -62,6 +86,9 @@ def bench(seeds, episodes, workers, no_refine, backend, address, plants, out) ->
     (best policy per plant marked *) and writes OUT/episodes.csv, summary.{csv,md,json}
     and PNG plots. The same seeds give the same files.
     """
+    if speed:
+        _speed(out, seconds, num_envs)
+        return
     seed_list = parse_seeds(seeds)
     env_ids = _plants(plants)
     tasks = []
@@ -92,3 +119,15 @@ def bench(seeds, episodes, workers, no_refine, backend, address, plants, out) ->
         f"\n{len(results)} episodes in {time.perf_counter() - start:.0f} s; "
         f"wrote {', '.join(files)} to {out}/"
     )
+
+
+def _speed(out: Path, seconds: float, num_envs: int) -> None:
+    """``bench --speed``: print the speed table and write it to ``OUT/speed.md``."""
+    from .speed import speed_rows, speed_table
+
+    start = time.perf_counter()
+    text = speed_table(speed_rows(seconds, num_envs))
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "speed.md").write_text(text + "\n")
+    click.echo(text)
+    click.echo(f"\nmeasured in {time.perf_counter() - start:.0f} s; wrote speed.md to {out}/")

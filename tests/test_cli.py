@@ -146,3 +146,32 @@ def test_simulate_bad_input_names_the_value(tmp_path, args, message):
     assert result.exit_code == 2
     assert message in result.output
     assert not out.exists()
+
+
+def test_bench_speed_prints_every_rate_as_a_ratio(tmp_path):
+    result = invoke(
+        "bench", "--speed", "--seconds", "0.05", "--num-envs", "4", "--out", str(tmp_path)
+    )
+    assert result.exit_code == 0, result.output
+    rows = [line for line in result.output.splitlines() if line.startswith("| ")][1:]
+    names = [r.split("|")[1].strip() for r in rows]
+    assert names[:3] == [
+        "Pendulum-v1 (gymnasium.make)",
+        "CartPoleVectorEnv x64",
+        "CartPoleVectorEnv x256",
+    ]
+    for env_id in ENV_IDS:
+        name = env_id.split("/")[1]
+        for what in ("analytic", "analytic + estimator", "vector x4", "vector x4 + estimator"):
+            assert f"{name} {what}" in names
+        assert f"{name} batch estimator" in names
+    for row in rows[3:]:
+        ratio = row.split("|")[4].strip()
+        assert ratio.endswith("x") and float(ratio[:-1]) > 0
+    assert (tmp_path / "speed.md").read_text().startswith("| measurement |")
+
+
+def test_bench_speed_refuses_a_bad_value():
+    result = invoke("bench", "--speed", "--num-envs", "0")
+    assert result.exit_code == 2
+    assert "--num-envs" in result.output and "0" in result.output

@@ -11,7 +11,9 @@ from stable_baselines3.common.vec_env import VecMonitor
 
 import impulsive_gym.envs as ienvs
 from impulsive_gym.agents.vec_env import SB3VecEnv
+from impulsive_gym.envs import EstimatorWrapper
 from impulsive_gym.envs.vector import ImpulsiveVectorEnv
+from impulsive_gym.envs.vector_wrappers import VectorEstimatorWrapper
 
 VECTOR_IDS = [info.id for info in ienvs.ENVS if info.vector_entry_point]
 # a randomised parameter per plant, so that the copies differ in more than their seed
@@ -20,6 +22,15 @@ RANDOMIZE = {
     "impulsive/BouncingBall-v0": {"g": (6.0, 12.0), "m": (0.5, 2.0)},
     "impulsive/RockingBlock-v0": {"p": (2.0, 3.0)},
     "impulsive/FrictionPendulum-v0": {"a0": (0.15, 0.4)},
+}
+
+
+# about 3 % of each plant's output amplitude
+NOISE = {
+    "impulsive/Thermostat-v0": 0.1,
+    "impulsive/BouncingBall-v0": 0.03,
+    "impulsive/RockingBlock-v0": 0.003,
+    "impulsive/FrictionPendulum-v0": 0.02,
 }
 
 
@@ -235,3 +246,86 @@ def test_sb3_adapter_refuses_same_step_autoreset():
     venv = Same(make_vec("impulsive/Thermostat-v0", 2))
     with pytest.raises(ValueError, match="NEXT_STEP"):
         SB3VecEnv(venv)
+
+
+# ----------------------------------------------------------------------- estimator wrapper
+
+
+def _wrapped_pair(env_id, n, limit, **kwargs):
+    vec = VectorEstimatorWrapper(make_vec(env_id, n, max_episode_steps=limit, **kwargs))
+    singles = [
+        EstimatorWrapper(gym.make(env_id, max_episode_steps=limit, **kwargs)) for _ in range(n)
+    ]
+    return vec, singles
+
+
+@pytest.mark.parametrize("env_id", VECTOR_IDS)
+def test_vector_estimator_wrapper_equals_the_single_wrapper(env_id):
+    n, limit, n_steps = 3, 260, 560  # two autoresets; the detectors start and decide
+    vec, singles = _wrapped_pair(env_id, n, limit, noise_std=NOISE[env_id])
+    assert vec.single_observation_space == singles[0].observation_space
+    obs, info = vec.reset(seed=2)
+    for i, env in enumerate(singles):
+        np.testing.assert_allclose(obs[i], env.reset(seed=2 + i)[0], rtol=1e-6)
+    ended = [False] * n
+    n_detected = n_identifiable = 0
+    for k, a in enumerate(actions_for(vec.action_space, n_steps, seed=3)):
+        obs, _, _, _, info = vec.step(a)
+        for i, env in enumerate(singles):
+            if ended[i]:
+                o, inf = env.reset()
+                te = tr = False
+            else:
+                o, _, te, tr, inf = env.step(a[i])
+            ended[i] = te or tr
+            np.testing.assert_allclose(obs[i], o, rtol=1e-6, atol=1e-7, err_msg=f"{k}, {i}")
+            e = inf["estimate"]
+            for name in vec.param_names:
+                np.testing.assert_allclose(
+                    info["estimate"]["params"][name][i], e.params[name], rtol=1e-9, atol=1e-12
+                )
+            assert bool(info["estimate"]["identifiable"][i]) == e.identifiable, (k, i)
+            assert (info["estimate"]["new_switches"][i] or ()) == pytest.approx(e.new_switches)
+            n_detected += len(e.new_switches)
+            n_identifiable += e.identifiable
+    assert n_identifiable > 0  # the comparison reached identifiable estimates
+    if env_id != "impulsive/BouncingBall-v0":  # the ball with a force input detects late
+        assert n_detected > 0
+
+
+def test_vector_estimator_wrapper_through_sb3_partial_resets():
+    """SB3VecEnv resets ended copies by reset_mask: the others' estimates go on unchanged."""
+    vec, singles = _wrapped_pair("impulsive/Thermostat-v0", 2, None, noise_std=0.03)
+    sb3 = SB3VecEnv(vec)
+    sb3.seed(1)
+    obs = sb3.reset()
+    np.testing.assert_allclose(obs[1], singles[1].reset(seed=2)[0], rtol=1e-6)
+    singles[0].reset(seed=1)
+    for k in range(120):
+        if k == 40:
+            obs, _ = vec.reset(options={"reset_mask": np.array([True, False])})
+            o0, _ = singles[0].reset()
+            np.testing.assert_allclose(obs[0], o0, rtol=1e-6)
+        action = np.array([k % 3, 0])
+        obs, _, _, _ = sb3.step(action)
+        for i in range(2):
+            o = singles[i].step(action[i])[0]
+            np.testing.assert_allclose(obs[i], o, rtol=1e-6, atol=1e-7, err_msg=f"{k}, {i}")
+
+
+def test_ppo_trains_on_the_wrapped_vector_env():
+    torch.set_num_threads(1)
+    venv = VectorEstimatorWrapper(
+        make_vec("impulsive/FrictionPendulum-v0", 8, max_episode_steps=16)
+    )
+    env = VecMonitor(SB3VecEnv(venv))
+    model = PPO("MlpPolicy", env, n_steps=8, batch_size=32, n_epochs=1, seed=0, device="cpu")
+    model.learn(total_timesteps=128)
+    assert env.observation_space.shape == (3 + 1 + 2,)
+
+
+def test_vector_estimator_wrapper_bad_input():
+    with pytest.raises(ValueError, match="native impulsive vector env"):
+        VectorEstimatorWrapper(gym.make_vec("CartPole-v1", num_envs=2))
+    with pytest.raises(ValueError, match=r"known must name parameters.*\('k',\)"):
+        VectorEstimatorWrapper(make_vec("impulsive/BouncingBall-v0", 2), known=("k",))

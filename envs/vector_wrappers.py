@@ -1,0 +1,328 @@
+"""The estimator wrapper of the native vector envs: one batched estimator for all copies.
+
+:class:`VectorEstimatorWrapper` is :class:`~.wrappers.EstimatorWrapper` for an
+:class:`~.vector.ImpulsiveVectorEnv`: the same features appended to every copy's
+observation, with the same numbers as a single wrapped env on the same seed (tested).
+The annihilation estimate of all copies is one
+:class:`~impulsive_gym.estimators.batched.BatchAnnihilationEstimator` update per step;
+the motion gate and the switch detectors of :mod:`~impulsive_gym.estimators.online`
+keep each copy's samples in arrays and run, copy by copy, only at their own block
+boundaries (every half window), where the single wrapper's run too.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from impulsive_gym.estimators.batched import BatchAnnihilationEstimator, BatchEstimate
+from impulsive_gym.estimators.online import (
+    DETECT_RTOL,
+    EVENT_KINDS,
+    MotionGate,
+    OnlineEventDetector,
+    may_start_matched_filter,
+    start_matched_filter,
+)
+from impulsive_gym.estimators.presets import DEFAULT_DWELL, make_estimator
+from impulsive_gym.estimators.switching import DEFAULT_THRESHOLD
+
+from .vector import ImpulsiveVectorEnv
+
+_F32_MAX = float(np.finfo(np.float32).max)
+_NEVER = np.iinfo(np.int64).max  # no decision due (the matched filter has not started)
+
+
+class VectorEstimatorWrapper(gym.vector.VectorWrapper):
+    """Append each copy's running parameter estimate to its observation.
+
+    The features (see :class:`~.wrappers.EstimatorWrapper`): the estimate of each
+    parameter of :attr:`param_names` (0 before any information), the time since the
+    copy's last detected switch [s] and the identifiability indicator (0/1), as float32
+    after the env's own observation. The causality is the single wrapper's: for a model
+    that reads the input, the sample ``t_k`` is processed when the next step reveals
+    its input. A copy's estimator restarts with its episode (autoreset or
+    ``reset_mask``). ``info["estimate"]`` holds arrays: ``params`` and ``rel_stderr``
+    (dicts of ``(num_envs,)``), ``identifiable``, ``time_since_switch``,
+    ``n_samples``, and ``new_switches`` (object array of tuples [s], None where none).
+
+    Args:
+        env: A native vector env (``gymnasium.make_vec(id, n,
+            vectorization_mode="vector_entry_point")``).
+        dwell: Lower bound on the dwell time [s] for the preset (default: the preset's).
+        known: Parameters of the preset given to it at their true values in each
+            episode (e.g. ``("m",)`` for the ball); they leave the observation.
+        threshold: Detection threshold of the switch detectors (stds).
+    """
+
+    def __init__(
+        self,
+        env: gym.vector.VectorEnv,
+        *,
+        dwell: float | None = None,
+        known: tuple[str, ...] | list[str] = (),
+        threshold: float = DEFAULT_THRESHOLD,
+    ) -> None:
+        super().__init__(env)
+        base = env.unwrapped
+        if not isinstance(base, ImpulsiveVectorEnv):
+            raise ValueError(
+                "VectorEstimatorWrapper needs a native impulsive vector env, "
+                f"actual value: {base!r}"
+            )
+        self.base = base
+        single = base.envs[0]
+        self.name = single.model_name
+        self.dt = base.dt
+        self.known = tuple(known)
+        bad = [k for k in self.known if k not in single.estimands()]
+        if bad:
+            raise ValueError(
+                f"known must name parameters of the preset {sorted(single.estimands())}, "
+                f"actual value: {known!r}"
+            )
+        self.dwell = float(DEFAULT_DWELL[self.name] if dwell is None else dwell)
+        self.threshold = float(threshold)
+        n = base.num_envs
+        kwargs = [self._preset_kwargs(e) for e in base.envs]
+        self._common = {k: v for k, v in kwargs[0].items() if k == "with_input"}
+        self.estimator = BatchAnnihilationEstimator.from_preset(
+            self.name,
+            self.dt,
+            n,
+            dwell=self.dwell,
+            known_per_env=[self._known_of(kw) for kw in kwargs],
+            **self._common,
+        )
+        self._kwargs = kwargs
+        self._singles: dict[str, Any] = {}  # single estimators: the matched filter's models
+        self.uses_input = self._estimator_of(0).model.uses_input
+        self._rows = np.arange(n)
+        single_est = self._estimator_of(0)
+        self.param_names = tuple(
+            single_est.report.get(name, (name, 1.0))[0] for name in single_est.unknowns
+        )
+        n_p = len(self.param_names)
+        low = np.array([-np.inf] * n_p + [0.0, 0.0], dtype=np.float32)
+        high = np.array([np.inf] * n_p + [np.inf, 1.0], dtype=np.float32)
+        space = base.single_observation_space
+        self.single_observation_space = spaces.Box(
+            np.concatenate([space.low.astype(np.float32), low]),
+            np.concatenate([space.high.astype(np.float32), high]),
+            dtype=np.float32,
+        )
+        self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, n)
+        self._capacity = (base.max_episode_steps or 1000) + 2
+        self._y = np.zeros((n, self._capacity))
+        self._u = np.zeros((n, self._capacity))
+        self._gates = [MotionGate(self.dt, 0.25 * min(self.dwell, 1e3)) for _ in range(n)]
+        gate = self._gates[0]
+        self._gate_min = max(2 * gate.L + 1, 200)
+        self._gate_every = max(1, gate.L // 2)
+        self._moved = np.zeros(n, dtype=bool)
+        kind = EVENT_KINDS.get(self.name)
+        self._kind = kind
+        self._detectors: list[Any] = [None] * n
+        if kind:
+            self._detectors = [
+                OnlineEventDetector(kind, self.dt, 0.25 * self.dwell, threshold=self.threshold)
+                for _ in range(n)
+            ]
+            det = self._detectors[0]
+            self._det_first, self._det_every = 2 * det.L + 1, max(1, det.L // 2)
+        self._next_decision = np.full(n, _NEVER)  # the n at which the matched filter decides
+        self._last_switch = np.zeros(n)
+        self._pending_y = np.zeros(n)
+        self._fresh = np.ones(n, dtype=bool)  # nothing processed since the reset
+        self._autoreset = np.zeros(n, dtype=bool)
+        self._features = np.zeros((n, n_p + 2))
+        self._last: BatchEstimate | None = None
+        self._new_switches = np.empty(n, dtype=object)
+
+    # ------------------------------------------------------------------ per copy
+
+    def _preset_kwargs(self, env: Any) -> dict[str, Any]:
+        kwargs = dict(env.estimator_kwargs())
+        if self.known:
+            truth = env.estimands()
+            kwargs["known"] = {name: float(truth[name]) for name in self.known}
+        return kwargs
+
+    @staticmethod
+    def _known_of(kwargs: dict[str, Any]) -> dict[str, float]:
+        """The per-copy constants of the batched preset (known unknowns, model constants)."""
+        out = dict(kwargs.get("known", {}))
+        out.update({k: float(v) for k, v in kwargs.items() if k not in ("known", "with_input")})
+        return out
+
+    def _restart(self, which: np.ndarray) -> None:
+        """Forget the samples of the copies ``which`` (bool mask); load their constants."""
+        if not which.any():
+            return
+        for i in np.flatnonzero(which).tolist():
+            kwargs = self._preset_kwargs(self.base.envs[i])
+            if kwargs != self._kwargs[i]:
+                self._kwargs[i] = kwargs
+                self.estimator.set_known(i, self._known_of(kwargs))
+            self._gates[i].reset()
+            if self._kind:
+                self._detectors[i].reset()
+            else:
+                self._detectors[i] = None
+        self.estimator.reset(which)
+        self._moved[which] = False
+        self._next_decision[which] = _NEVER
+        self._last_switch[which] = 0.0
+        self._fresh[which] = True
+
+    def _feed(self, y: np.ndarray, u: np.ndarray, t: np.ndarray, active: np.ndarray | None) -> None:
+        """One sample of the ``active`` copies (all if None); their features at time ``t``."""
+        est = self.estimator.update(y, u, active)
+        n = est.n_samples
+        on = np.ones(len(n), dtype=bool) if active is None else active
+        if int(n.max()) > self._capacity:
+            self._grow(int(n.max()))
+        rows = np.flatnonzero(on) if active is not None else self._rows
+        self._y[rows, n[rows] - 1] = y[rows]
+        self._u[rows, n[rows] - 1] = u[rows]
+        gate_due = on & ~self._moved & (n >= self._gate_min) & (n % self._gate_every == 0)
+        for i in np.flatnonzero(gate_due).tolist():
+            self._moved[i] = self._gates[i].check(self._y[i, : n[i]])
+        new_switches = np.empty(len(n), dtype=object)
+        if self._kind:
+            due = on & (n >= self._det_first) & ((n - self._det_first) % self._det_every == 0)
+            for i in np.flatnonzero(due).tolist():
+                self._note(i, self._detectors[i].decide(self._y[i, : n[i]]), new_switches)
+        else:
+            for i in np.flatnonzero(on & (n >= self._next_decision)).tolist():
+                det = self._detectors[i]
+                self._note(i, det.decide(self._y[i, : n[i]], self._u[i, : n[i]]), new_switches)
+                self._next_decision[i] = det.next_j + det.L + 2 * det.w
+            ready = on & self._moved & (self._next_decision == _NEVER)
+            for name in self.param_names:  # the start rule, vectorised (a prefilter)
+                v = est.params[name]
+                ready &= (est.rel_stderr[name] < DETECT_RTOL) & np.isfinite(v) & (v != 0)
+            for i in np.flatnonzero(ready).tolist():
+                stream = est.stream(i)
+                if not may_start_matched_filter(True, stream):
+                    continue
+                det, new = start_matched_filter(
+                    self._estimator_of(i),
+                    stream.params,
+                    self._y[i, : n[i]],
+                    self._u[i, : n[i]],
+                    self.threshold,
+                )
+                self._detectors[i] = det
+                self._next_decision[i] = det.next_j + det.L + 2 * det.w
+                self._note(i, new, new_switches)
+        self._last = est
+        self._new_switches = new_switches
+        feats = np.empty_like(self._features)
+        for c, name in enumerate(self.param_names):
+            feats[:, c] = est.params[name]
+        feats[:, -2] = np.maximum(t - self._last_switch, 0.0)
+        feats[:, -1] = est.identifiable & self._moved
+        np.nan_to_num(feats, copy=False, nan=0.0, posinf=_F32_MAX, neginf=-_F32_MAX)
+        np.clip(feats, -_F32_MAX, _F32_MAX, out=feats)
+        self._features = feats if active is None else np.where(on[:, None], feats, self._features)
+
+    def _estimator_of(self, i: int) -> Any:
+        """A single estimator with copy ``i``'s constants (the matched filter's model)."""
+        key = repr(sorted(self._kwargs[i].items()))
+        if key not in self._singles:
+            self._singles[key] = make_estimator(
+                self.name, self.dt, dwell=self.dwell, **self._kwargs[i]
+            )
+        return self._singles[key]
+
+    def _note(self, i: int, new: np.ndarray, out: np.ndarray) -> None:
+        if len(new):
+            out[i] = tuple(float(x) for x in new)
+            self._last_switch[i] = float(new[-1])
+
+    def _grow(self, n: int) -> None:
+        """Make room for ``n`` samples per copy (episodes longer than the time limit)."""
+        extra = max(n, 2 * self._capacity) - self._capacity
+        self._y = np.pad(self._y, ((0, 0), (0, extra)))
+        self._u = np.pad(self._u, ((0, 0), (0, extra)))
+        self._capacity += extra
+
+    def _clear(self, which: np.ndarray) -> None:
+        """The features of copies that have processed nothing yet (as the single wrapper's)."""
+        self._features = np.where(which[:, None], 0.0, self._features)
+        self._fresh |= which
+
+    def _observation(self, obs: np.ndarray) -> np.ndarray:
+        return np.concatenate([obs, self._features.astype(np.float32)], axis=1)
+
+    def _info(self, info: dict[str, Any]) -> dict[str, Any]:
+        info = dict(info)
+        n, est, fresh = self.num_envs, self._last, self._fresh
+        nan, inf = np.full(n, np.nan), np.full(n, np.inf)
+        info["estimate"] = {
+            "params": {
+                k: nan.copy() if est is None else np.where(fresh, np.nan, est.params[k])
+                for k in self.param_names
+            },
+            "rel_stderr": {
+                k: inf.copy() if est is None else np.where(fresh, np.inf, est.rel_stderr[k])
+                for k in self.param_names
+            },
+            "identifiable": self._features[:, -1] == 1.0,
+            "time_since_switch": self._features[:, -2].copy(),
+            "n_samples": np.zeros(n, np.int64)
+            if est is None
+            else np.where(fresh, 0, est.n_samples),
+            "new_switches": self._new_switches,
+        }
+        return info
+
+    # ------------------------------------------------------------------ Gymnasium API
+
+    def reset(
+        self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Reset the copies (all, or ``options["reset_mask"]``'s) and their estimators."""
+        obs, info = self.env.reset(seed=seed, options=options)
+        mask = None if options is None else options.get("reset_mask")
+        which = np.ones(self.num_envs, dtype=bool) if mask is None else np.asarray(mask)
+        self._autoreset[which] = False
+        self._restart(which)
+        y = np.asarray(info["y_measured"], dtype=np.float64)
+        if self.uses_input:  # the first sample waits for the input held from it
+            self._pending_y = np.where(which, y, self._pending_y)
+            self._clear(which)
+        else:
+            active = None if mask is None else which
+            self._feed(y, np.zeros(self.num_envs), np.asarray(info["t"]), active)
+            self._fresh[which] = False
+        return self._observation(obs), self._info(info)
+
+    def step(
+        self, actions: Any
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        """Step the copies and feed their samples (or, with an input, the previous ones)."""
+        obs, reward, terminated, truncated, info = self.env.step(actions)
+        resetting = self._autoreset  # the copies this step reset (NEXT_STEP autoreset)
+        any_reset = bool(resetting.any())
+        y = np.asarray(info["y_measured"], dtype=np.float64)
+        t = np.asarray(info["t"], dtype=np.float64)
+        if self.uses_input:
+            u = np.asarray(info["input"], dtype=np.float64)
+            self._feed(self._pending_y, u, t, ~resetting if any_reset else None)
+            self._fresh &= resetting
+            if any_reset:
+                self._restart(resetting)
+                self._clear(resetting)
+            self._pending_y = y
+        else:
+            if any_reset:
+                self._restart(resetting)
+                self._fresh[resetting] = False
+            self._feed(y, np.zeros(self.num_envs), t, None)
+        self._autoreset = np.logical_or(terminated, truncated)
+        return self._observation(obs), reward, terminated, truncated, self._info(info)
