@@ -745,8 +745,10 @@ def solve_accumulator(
         active = np.ones(len(th), dtype=bool)  # per_row: the rows still iterating
         for _ in range(iterations):
             phi, jac = _monomial_jacobian(th, monomials)
-            grad = np.einsum("nbp,nbc,nc->np", jac, g, phi)
-            hess = np.einsum("nbp,nbc,ncq->npq", jac, g, jac)
+            # J^T g phi and J^T g J by stacked matmuls (einsum's path was 7-10x slower)
+            jac_t = jac.transpose(0, 2, 1)
+            grad = (jac_t @ (g @ phi[..., None]))[..., 0]
+            hess = jac_t @ (g @ jac)
             if per_row:
                 step, singular = solve_rows(np.linalg.solve, hess, grad[..., None])
                 active &= ~singular
@@ -759,8 +761,8 @@ def solve_accumulator(
             th = th - step
         theta[ok] = th
     phi, jac = _monomial_jacobian(np.nan_to_num(theta), monomials)
-    f = np.einsum("nb,nbc,nc->n", phi, G, phi)
-    normal = np.einsum("nbp,nbc,ncq->npq", jac, G, jac)
+    f = (phi[:, None, :] @ (G @ phi[..., None]))[:, 0, 0]
+    normal = jac.transpose(0, 2, 1) @ (G @ jac)
     return theta, f, normal
 
 

@@ -7,8 +7,9 @@ Gymnasium's ``Pendulum-v1`` through ``gymnasium.make`` (steps/s) and its numpy
 single env (``gymnasium.make``), the same with :class:`~impulsive_gym.envs.EstimatorWrapper`,
 the native vector env at ``num_envs`` copies with and without
 :class:`~impulsive_gym.envs.vector_wrappers.VectorEstimatorWrapper`, the pymunk single
-env, and the batch estimator (``AnnihilationEstimator.run`` on a record of
-:data:`BATCH_SAMPLES` samples, samples/s). Every env runs a fixed random input (zero
+env, and the batch estimator (``AnnihilationEstimator.run`` over a record of
+:data:`BATCH_SAMPLES` samples, the estimate solved at its end as in
+``benchmarks/bench_estimators.py``; samples/s). Every env runs a fixed random input (zero
 input lets the ball and the block come to rest, which is not the work a training run
 sees).
 """
@@ -86,10 +87,10 @@ def batch_estimator_rate(env_id: str, seconds: float) -> float:
     y, u = [info["y_measured"]], []
     for k in range(BATCH_SAMPLES - 1):
         _, _, terminated, _, info = env.step(actions[k])
-        y.append(info["y_measured"])
         u.append(float(info["input"]))
-        if terminated:
-            break
+        if terminated:  # a tipped block: go on from a new episode (the cost is the same)
+            _, info = env.reset()
+        y.append(info["y_measured"])
     u.append(0.0)
     y, u = np.asarray(y), np.asarray(u)
     t = np.arange(len(y)) * base.dt
@@ -98,7 +99,7 @@ def batch_estimator_rate(env_id: str, seconds: float) -> float:
 
     def run(_: int) -> None:
         est.reset()
-        est.run(t, y, u if uses_input else None, diagnostics=False)
+        est.run(t, y, u if uses_input else None, every=len(t), diagnostics=False)
 
     env.close()
     return _rate(run, seconds) * len(y)
