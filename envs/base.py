@@ -390,7 +390,10 @@ class ImpulsiveEnv(gym.Env[np.ndarray, Any]):
         self._y_true = self._true_output()
         self._y_measured = self._measure(self._y_true)
         obs = self._get_obs(self._y_measured)
-        switch_times = [e.t for e in self.events[n_before:] if e.impulsive]
+        events = self.events
+        switch_times = (
+            [e.t for e in events[n_before:] if e.impulsive] if len(events) > n_before else []
+        )
         if self.render_mode == "human":
             self.render()
         return obs, float(reward), bool(terminated), False, self._info(switch_times, u)
