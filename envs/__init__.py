@@ -4,7 +4,9 @@ Importing this package registers the ids ``impulsive/Thermostat-v0``,
 ``impulsive/BouncingBall-v0``, ``impulsive/RockingBlock-v0`` and
 ``impulsive/FrictionPendulum-v0``. The env classes load on first use. The three
 mechanical plants also run on pymunk physics with ``backend="pymunk"``
-(:mod:`.pymunk_sims`, imported only then).
+(:mod:`.pymunk_sims`, imported only then). Every id also has a native vector env
+(``gymnasium.make_vec(id, n, vectorization_mode="vector_entry_point")``, :mod:`.vector`)
+and its estimator wrapper (:mod:`.vector_wrappers`).
 """
 
 from __future__ import annotations
