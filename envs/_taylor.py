@@ -287,6 +287,18 @@ def root_vector(gs: Sequence[Array], lo: Array, hi: Array, g_lo: Array, g_hi: Ar
 # --------------------------------------------------------------------- scalar flows
 
 
+def _substep(t: float, t1: float, scale: float, speed: float) -> tuple[float, float]:
+    """The next sub-step ``h = THETA / max(lambda, |x'|)`` [s] from ``t``, and its end.
+
+    The last sub-step of an interval ends on ``t1`` exactly.
+    """
+    h = THETA / (scale if scale > speed else speed)
+    end = t + h
+    if end >= t1:
+        return t1 - t, t1
+    return h, end
+
+
 def pendulum_flow(
     y: float, y_dot: float, mode: int, accel: float, a0: float, t: float, t1: float
 ) -> tuple[float, float, float, bool]:
@@ -316,12 +328,7 @@ def pendulum_flow(
         scale = _MIN_SCALE
     m = float(mode)
     for _ in range(MAX_SUBSTEPS):
-        speed = abs(y_dot)
-        h = THETA / (scale if scale > speed else speed)
-        end = t + h
-        if end >= t1:
-            h = t1 - t
-            end = t1
+        h, end = _substep(t, t1, scale, abs(y_dot))
         s0 = sin(y)
         c0 = cos(y)
         if m * y_dot > 0.0:
@@ -385,12 +392,7 @@ def block_flow(
     scale = step_scale(0.0, b, c)
     s = side
     for _ in range(MAX_SUBSTEPS):
-        speed = abs(theta_dot)
-        h = THETA / (scale if scale > speed else speed)
-        end = t + h
-        if end >= t1:
-            h = t1 - t
-            end = t1
+        h, end = _substep(t, t1, scale, abs(theta_dot))
         s0 = sin(theta)
         c0 = cos(theta)
         if theta != 0.0:

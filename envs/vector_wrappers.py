@@ -31,6 +31,7 @@ from impulsive_gym.estimators.presets import DEFAULT_DWELL, make_estimator
 from impulsive_gym.estimators.switching import DEFAULT_THRESHOLD
 
 from .vector import ImpulsiveVectorEnv
+from .wrappers import preset_kwargs
 
 _F32_MAX = float(np.finfo(np.float32).max)
 _NEVER = np.iinfo(np.int64).max  # no decision due (the matched filter has not started)
@@ -145,11 +146,7 @@ class VectorEstimatorWrapper(gym.vector.VectorWrapper):
     # ------------------------------------------------------------------ per copy
 
     def _preset_kwargs(self, env: Any) -> dict[str, Any]:
-        kwargs = dict(env.estimator_kwargs())
-        if self.known:
-            truth = env.estimands()
-            kwargs["known"] = {name: float(truth[name]) for name in self.known}
-        return kwargs
+        return preset_kwargs(env, self.known)
 
     @staticmethod
     def _known_of(kwargs: dict[str, Any]) -> dict[str, float]:

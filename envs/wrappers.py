@@ -85,6 +85,25 @@ class EstimateInfo:
     __hash__ = None  # type: ignore[assignment]
 
 
+def preset_kwargs(base: Any, known: tuple[str, ...] = ()) -> dict[str, Any]:
+    """The keyword arguments of a plant's estimator preset in its current episode.
+
+    Args:
+        base: The unwrapped impulsive env (after its ``reset``).
+        known: Parameters given to the preset at their true values
+            (:meth:`~.base.ImpulsiveEnv.estimands`).
+
+    Returns:
+        The plant's known constants (:meth:`~.base.ImpulsiveEnv.estimator_kwargs`) and,
+        if ``known`` names any, ``{"known": {name: true value}}``.
+    """
+    kwargs = dict(base.estimator_kwargs())
+    if known:
+        truth = base.estimands()
+        kwargs["known"] = {name: float(truth[name]) for name in known}
+    return kwargs
+
+
 class EstimatorWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Append the running parameter estimate to the observation of an impulsive env.
 
@@ -225,12 +244,7 @@ class EstimatorWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     # ------------------------------------------------------------------ helpers
 
     def _preset_kwargs(self, base: Any) -> dict[str, Any]:
-        """The preset's keyword arguments this episode: known constants and ``known``."""
-        kwargs = dict(base.estimator_kwargs())
-        if self._known:
-            truth = base.estimands()
-            kwargs["known"] = {name: float(truth[name]) for name in self._known}
-        return kwargs
+        return preset_kwargs(base, self._known)
 
     def _feed(self, t: float, y: float, u: float, t_now: float) -> None:
         ident = self.identifier
