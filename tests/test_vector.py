@@ -329,3 +329,42 @@ def test_vector_estimator_wrapper_bad_input():
         VectorEstimatorWrapper(gym.make_vec("CartPole-v1", num_envs=2))
     with pytest.raises(ValueError, match=r"known must name parameters.*\('k',\)"):
         VectorEstimatorWrapper(make_vec("impulsive/BouncingBall-v0", 2), known=("k",))
+
+
+@pytest.mark.parametrize(
+    ("env_id", "kwargs", "known"),
+    [
+        ("impulsive/RockingBlock-v0", {"randomize": {"alpha": (0.2, 0.3)}}, ()),
+        ("impulsive/BouncingBall-v0", {"randomize": {"m": (0.5, 2.0)}}, ("m",)),
+    ],
+)
+def test_vector_estimator_wrapper_follows_each_copys_constants(env_id, kwargs, known):
+    """Per-copy known constants (the block's alpha, the weighed ball's m) at every reset."""
+    n, limit = 3, 120
+    kwargs = {"noise_std": NOISE[env_id], **kwargs}
+    vec = VectorEstimatorWrapper(
+        make_vec(env_id, n, max_episode_steps=limit, **kwargs), known=known
+    )
+    singles = [
+        EstimatorWrapper(gym.make(env_id, max_episode_steps=limit, **kwargs), known=known)
+        for _ in range(n)
+    ]
+    assert vec.param_names == singles[0].param_names
+    obs, _ = vec.reset(seed=8)
+    for i, env in enumerate(singles):
+        np.testing.assert_allclose(obs[i], env.reset(seed=8 + i)[0], rtol=1e-6)
+    ended = [False] * n
+    n_plant = singles[0].env.observation_space.shape[0]
+    estimated = 0
+    for k, a in enumerate(actions_for(vec.action_space, 2 * limit + 20, seed=4)):
+        obs, *_ = vec.step(a)
+        estimated += int(np.count_nonzero(obs[:, n_plant]))
+        for i, env in enumerate(singles):
+            o = env.reset()[0] if ended[i] else None
+            if o is None:
+                o, _, te, tr, _ = env.step(a[i])
+                ended[i] = te or tr
+            else:
+                ended[i] = False
+            np.testing.assert_allclose(obs[i], o, rtol=1e-6, atol=1e-7, err_msg=f"{k}, {i}")
+    assert estimated > n * limit  # the estimates were there to compare
