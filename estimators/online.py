@@ -102,9 +102,11 @@ class OnlineEventDetector:
         if sigma is None:
             sigma = max(estimate_noise_std(y[-NOISE_WINDOW:]), 1e-9 * float(np.max(np.abs(y))))
         t = np.arange(n) * self.dt
-        times = _crossings(t, y, self.L * self.dt, sigma, self.threshold, self.kind == "extremum")
         last = self.reported[-1] if self.reported else -math.inf
-        new = times[times > last + 0.5 * self.dt]
+        after = last + 0.5 * self.dt
+        slope = self.kind == "extremum"
+        times = _crossings(t, y, self.L * self.dt, sigma, self.threshold, slope, after)
+        new = times[times > after]
         self.reported.extend(new.tolist())
         return new
 

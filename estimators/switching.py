@@ -348,8 +348,12 @@ def level_crossings(
     return _crossings(t, y, half_window, noise_std, threshold, slope=False)
 
 
-def _crossings(t, y, half_window, noise_std, threshold, slope):
-    """Significant sign changes of the local slope (or mean) of ``y``, timed by its zero."""
+def _crossings(t, y, half_window, noise_std, threshold, slope, after=-math.inf):
+    """Significant sign changes of the local slope (or mean) of ``y``, timed by its zero.
+
+    ``after`` [s]: the crossings that cannot lie after it are not timed (they are left
+    out; the online detector has reported them already).
+    """
     t = np.asarray(t, dtype=np.float64).reshape(-1)
     y = np.asarray(y, dtype=np.float64).reshape(-1)
     dt = (t[-1] - t[0]) / (len(t) - 1)
@@ -365,14 +369,18 @@ def _crossings(t, y, half_window, noise_std, threshold, slope):
     v = np.correlate(y, k, "valid")  # at samples L .. n - L - 1
     level = threshold * sigma * math.sqrt(np.dot(k, k))
     state = np.where(v > level, 1, np.where(v < -level, -1, 0))
+    # a crossing between each two consecutive significant positions of opposite signs
+    significant = np.flatnonzero(state)
+    signs = state[significant]
+    flips = np.flatnonzero(signs[1:] != signs[:-1])
     times = []
-    last_sign, last_idx = 0, -1
-    for i in np.flatnonzero(state):
-        if last_sign and state[i] != last_sign:
-            seg = v[last_idx : i + 1]
-            cross = np.flatnonzero(np.sign(seg[1:]) != np.sign(seg[:-1]))
-            j = last_idx + int(cross[len(cross) // 2])
-            frac = v[j] / (v[j] - v[j + 1]) if v[j] != v[j + 1] else 0.5
-            times.append(t[0] + (j + L + frac) * dt)
-        last_sign, last_idx = state[i], i
+    pairs = zip(significant[flips].tolist(), significant[flips + 1].tolist(), strict=True)
+    for last_idx, i in pairs:
+        if t[0] + (i + L + 1) * dt <= after:  # its zero is at t[0] + (i + L) dt at most
+            continue
+        seg = v[last_idx : i + 1]
+        cross = np.flatnonzero(np.sign(seg[1:]) != np.sign(seg[:-1]))
+        j = last_idx + int(cross[len(cross) // 2])
+        frac = v[j] / (v[j] - v[j + 1]) if v[j] != v[j + 1] else 0.5
+        times.append(t[0] + (j + L + frac) * dt)
     return np.array(times)
