@@ -44,9 +44,12 @@ from .evaluation import (
 
 ALGOS = ("ppo", "sac", "td3")
 TASKS = ("excite", "control")
+# The SB3 vector envs: a DummyVecEnv of single envs, or the plant's native vector env
+# (envs/vector.py) through SB3VecEnv (the control task: ExcitationReward is per env).
+VEC_ENVS = ("dummy", "native")
 HYPERPARAMS = Path(__file__).with_name("hyperparams")
 # Keys of an algorithm section that are not keyword arguments of the algorithm.
-_META = ("n_timesteps", "policy", "n_envs", "action_noise_std", "normalize")
+_META = ("n_timesteps", "policy", "n_envs", "action_noise_std", "normalize", "vec_env")
 
 
 class TrainingError(ValueError):
@@ -122,6 +125,7 @@ def resolve(
     seed: int = 0,
     config: Path | Mapping[str, Any] | None = None,
     checkpoint_freq: int | None = None,
+    vec_env: str | None = None,
 ) -> TrainSpec:
     """The training spec from the shipped YAML, overridden by ``config``.
 
@@ -135,6 +139,8 @@ def resolve(
         config: A YAML file or mapping with ``algo:`` and/or ``task:`` sections (each a
             mapping merged over the shipped one), e.g. ``{"algo": {"n_steps": 64}}``.
         checkpoint_freq: Steps between checkpoints; ``None``: a tenth of the budget.
+        vec_env: One of :data:`VEC_ENVS` (stored as the section's ``vec_env``); ``None``
+            keeps the section's (default ``"dummy"``).
 
     Raises:
         TrainingError: On an unknown name, a missing section or a bad value.
@@ -167,6 +173,16 @@ def resolve(
         algo_config = _merge(algo_config, user.get("algo", {}))
         task_config = _merge(task_config, user.get("task", {}))
     _normalize_kwargs(algo_config.get("normalize", False))  # checked before any run
+    if vec_env is not None:
+        algo_config["vec_env"] = vec_env
+    kind = algo_config.get("vec_env", "dummy")
+    if kind not in VEC_ENVS:
+        raise TrainingError(f"vec_env must be one of {list(VEC_ENVS)}, actual value: {kind!r}")
+    if kind == "native" and task != "control":
+        raise TrainingError(
+            "vec_env 'native' trains the control task only (ExcitationReward wraps single "
+            f"envs), actual task: {task!r}"
+        )
     timesteps = algo_config["n_timesteps"] if timesteps is None else timesteps
     for name, value in (("timesteps", timesteps), ("n_envs", algo_config["n_envs"])):
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
@@ -260,13 +276,42 @@ def make_env(spec: TrainSpec) -> gym.Env:
 
 
 def make_vec(spec: TrainSpec, seed: int | None = None):
-    """``spec``'s ``n_envs`` envs as an SB3 ``DummyVecEnv`` (with a Monitor each)."""
+    """``spec``'s ``n_envs`` envs as an SB3 ``VecEnv``.
+
+    ``vec_env: dummy`` (the default): a ``DummyVecEnv`` of :func:`make_env`'s envs with a
+    ``Monitor`` each; ``vec_env: native``: the plant's native vector env (with
+    :class:`~impulsive_gym.envs.vector_wrappers.VectorEstimatorWrapper` when the agent
+    observes the estimates) through :class:`~.vec_env.SB3VecEnv`, in a ``VecMonitor``.
+    """
+    seed = spec.seed if seed is None else seed
+    if spec.algo_config.get("vec_env", "dummy") == "native":
+        from stable_baselines3.common.vec_env import VecMonitor
+
+        from impulsive_gym.envs.vector_wrappers import VectorEstimatorWrapper
+
+        from .vec_env import SB3VecEnv
+
+        task = spec.task_config
+        venv = gym.make_vec(
+            spec.env_id,
+            num_envs=int(spec.algo_config["n_envs"]),
+            vectorization_mode="vector_entry_point",
+            max_episode_steps=int(task["max_episode_steps"]),
+            **task.get("env_kwargs", {}),
+        )
+        if spec.estimates:
+            venv = VectorEstimatorWrapper(
+                venv, dwell=task.get("dwell"), known=tuple(task.get("known", ()))
+            )
+        env = VecMonitor(SB3VecEnv(venv))
+        env.seed(seed)
+        return env
     from stable_baselines3.common.env_util import make_vec_env
 
     return make_vec_env(
         lambda: make_env(spec),
         n_envs=int(spec.algo_config["n_envs"]),
-        seed=spec.seed if seed is None else seed,
+        seed=seed,
     )
 
 

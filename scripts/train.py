@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from impulsive_gym.agents.training import ALGOS, TASKS, TrainingError, resolve, train
+from impulsive_gym.agents.training import ALGOS, TASKS, VEC_ENVS, TrainingError, resolve, train
 
 
 @click.command()
@@ -73,6 +73,13 @@ from impulsive_gym.agents.training import ALGOS, TASKS, TrainingError, resolve, 
     show_default=True,
     help="With --backend rllib: remote env runners (0: sample in the driver).",
 )
+@click.option(
+    "--vec-env",
+    type=click.Choice(VEC_ENVS),
+    default=None,
+    help="SB3 vector env: dummy (one Python env per copy; the default) or native (the "
+    "plant's numpy vector env, control task only). Default: the config's.",
+)
 @click.option("--progress/--no-progress", default=True, show_default=True)
 @click.option("--tensorboard", is_flag=True, help="Write tensorboard logs to OUT/tb.")
 @click.option(
@@ -95,6 +102,7 @@ def train_cmd(
     backend: str,
     address: str | None,
     env_runners: int,
+    vec_env: str | None,
     progress: bool,
     tensorboard: bool,
     out: Path,
@@ -117,10 +125,14 @@ def train_cmd(
             seed=seed,
             config=config,
             checkpoint_freq=checkpoint_freq,
+            vec_env=vec_env,
         )
         eval_seeds = tuple(range(1000, 1000 + eval_episodes))
         if backend == "rllib":
             from impulsive_gym.agents.rllib import train_rllib
+
+            if vec_env == "native":
+                raise TrainingError("--vec-env native is for --backend sb3")
 
             done = train_rllib(
                 spec,

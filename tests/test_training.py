@@ -17,9 +17,12 @@ from impulsive_gym.agents.training import (
     TrainingError,
     _checkpoints,
     make_env,
+    make_vec,
     resolve,
     train,
 )
+from impulsive_gym.agents.vec_env import SB3VecEnv
+from impulsive_gym.envs.vector_wrappers import VectorEstimatorWrapper
 from impulsive_gym.scripts.main import cli
 
 BLOCK = "impulsive/RockingBlock-v0"
@@ -181,3 +184,38 @@ def test_tensorboard_missing_names_the_pip_command(tmp_path, monkeypatch):
     monkeypatch.setattr(builtins, "__import__", no_tensorboard)
     with pytest.raises(TrainingError, match=r"pip install"):
         train(small_spec(), tmp_path, tensorboard=True)
+
+
+@pytest.mark.parametrize("estimates", [True, False])
+def test_native_vector_env_trains_the_control_task(tmp_path, estimates):
+    spec = small_spec("ppo", task="control", estimates=estimates, vec_env="native")
+    assert spec.algo_config["vec_env"] == "native"
+    env = make_vec(spec)
+    assert isinstance(env.unwrapped, SB3VecEnv) and env.num_envs == 2
+    wrapped = isinstance(env.unwrapped.venv, VectorEstimatorWrapper)
+    assert wrapped == estimates
+    assert env.observation_space == make_env(spec).observation_space
+    env.close()
+    result = train(spec, tmp_path, eval_seeds=(1000,))
+    assert result.timesteps == 64
+    config = yaml.safe_load((tmp_path / "config.yml").read_text())
+    assert config["algo_config"]["vec_env"] == "native"
+    assert json.loads((tmp_path / "evaluation.json").read_text())["task"] == "control"
+
+
+def test_native_vector_env_refuses_the_excite_task_and_bad_names():
+    with pytest.raises(TrainingError, match=r"control task only.*'excite'"):
+        small_spec("ppo", task="excite", vec_env="native")
+    with pytest.raises(TrainingError, match=r"vec_env must be one of \['dummy', 'native'\]"):
+        small_spec("ppo", task="control", vec_env="subproc")
+
+
+def test_cli_vec_env_native(tmp_path):
+    config = tmp_path / "small.yml"
+    config.write_text(yaml.safe_dump(SMALL["ppo"]))
+    args = ["train", BLOCK, "--task", "control", "--vec-env", "native", "--timesteps", "32"]
+    args += ["--config", str(config), "--no-progress", "--eval-episodes", "1"]
+    result = CliRunner().invoke(cli, [*args, "--out", str(tmp_path / "run")])
+    assert result.exit_code == 0, result.output
+    result = CliRunner().invoke(cli, [*args, "--backend", "rllib", "--out", str(tmp_path / "rl")])
+    assert result.exit_code == 2 and "--vec-env native is for --backend sb3" in result.output
