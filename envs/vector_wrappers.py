@@ -21,10 +21,9 @@ from gymnasium import spaces
 from impulsive_gym.estimators.batched import BatchAnnihilationEstimator, BatchEstimate
 from impulsive_gym.estimators.online import (
     DETECT_RTOL,
-    EVENT_KINDS,
-    MotionGate,
-    OnlineEventDetector,
+    event_detector,
     may_start_matched_filter,
+    motion_gate,
     start_matched_filter,
 )
 from impulsive_gym.estimators.presets import DEFAULT_DWELL, make_estimator
@@ -100,9 +99,9 @@ class VectorEstimatorWrapper(gym.vector.VectorWrapper):
         )
         self._kwargs = kwargs
         self._singles: dict[str, Any] = {}  # single estimators: the matched filter's models
-        self.uses_input = self._estimator_of(0).model.uses_input
-        self._rows = np.arange(n)
         single_est = self._estimator_of(0)
+        self.uses_input = single_est.model.uses_input
+        self._rows = np.arange(n)
         self.param_names = tuple(
             single_est.report.get(name, (name, 1.0))[0] for name in single_est.unknowns
         )
@@ -119,21 +118,12 @@ class VectorEstimatorWrapper(gym.vector.VectorWrapper):
         self._capacity = (base.max_episode_steps or 1000) + 2
         self._y = np.zeros((n, self._capacity))
         self._u = np.zeros((n, self._capacity))
-        self._gates = [MotionGate(self.dt, 0.25 * min(self.dwell, 1e3)) for _ in range(n)]
-        gate = self._gates[0]
-        self._gate_min = max(2 * gate.L + 1, 200)
-        self._gate_every = max(1, gate.L // 2)
+        self._gates = [motion_gate(self.dt, self.dwell) for _ in range(n)]
         self._moved = np.zeros(n, dtype=bool)
-        kind = EVENT_KINDS.get(self.name)
-        self._kind = kind
-        self._detectors: list[Any] = [None] * n
-        if kind:
-            self._detectors = [
-                OnlineEventDetector(kind, self.dt, 0.25 * self.dwell, threshold=self.threshold)
-                for _ in range(n)
-            ]
-            det = self._detectors[0]
-            self._det_first, self._det_every = 2 * det.L + 1, max(1, det.L // 2)
+        self._detectors: list[Any] = [
+            event_detector(self.name, self.dt, self.dwell, self.threshold) for _ in range(n)
+        ]
+        self._kind = self._detectors[0] is not None  # switches are events of the output
         self._next_decision = np.full(n, _NEVER)  # the n at which the matched filter decides
         self._last_switch = np.zeros(n)
         self._pending_y = np.zeros(n)
@@ -185,19 +175,21 @@ class VectorEstimatorWrapper(gym.vector.VectorWrapper):
         rows = np.flatnonzero(on) if active is not None else self._rows
         self._y[rows, n[rows] - 1] = y[rows]
         self._u[rows, n[rows] - 1] = u[rows]
-        gate_due = on & ~self._moved & (n >= self._gate_min) & (n % self._gate_every == 0)
+        gate = self._gates[0]
+        gate_due = on & ~self._moved & (n >= gate.first) & (n % gate.every == 0)
         for i in np.flatnonzero(gate_due).tolist():
             self._moved[i] = self._gates[i].check(self._y[i, : n[i]])
         new_switches = np.empty(len(n), dtype=object)
         if self._kind:
-            due = on & (n >= self._det_first) & ((n - self._det_first) % self._det_every == 0)
+            first, every = self._detectors[0].first, self._detectors[0].every
+            due = on & (n >= first) & ((n - first) % every == 0)
             for i in np.flatnonzero(due).tolist():
                 self._note(i, self._detectors[i].decide(self._y[i, : n[i]]), new_switches)
         else:
             for i in np.flatnonzero(on & (n >= self._next_decision)).tolist():
                 det = self._detectors[i]
                 self._note(i, det.decide(self._y[i, : n[i]], self._u[i, : n[i]]), new_switches)
-                self._next_decision[i] = det.next_j + det.L + 2 * det.w
+                self._next_decision[i] = det.due_at
             ready = on & self._moved & (self._next_decision == _NEVER)
             for name in self.param_names:  # the start rule, vectorised (a prefilter)
                 v = est.params[name]
@@ -214,7 +206,7 @@ class VectorEstimatorWrapper(gym.vector.VectorWrapper):
                     self.threshold,
                 )
                 self._detectors[i] = det
-                self._next_decision[i] = det.next_j + det.L + 2 * det.w
+                self._next_decision[i] = det.due_at
                 self._note(i, new, new_switches)
         self._last = est
         self._new_switches = new_switches

@@ -67,6 +67,8 @@ class OnlineEventDetector:
             raise ValueError(f"kind must be 'zero' or 'extremum', actual value: {kind!r}")
         self.kind, self.dt = kind, float(dt)
         self.L = max(2, round(half_window / dt))
+        self.first = 2 * self.L + 1  # the first decision's sample count
+        self.every = max(1, self.L // 2)  # samples between decisions
         self.half_window = float(half_window)
         self.noise_std = None if noise_std is None else float(noise_std)
         self.threshold = float(threshold)
@@ -89,7 +91,7 @@ class OnlineEventDetector:
 
     def due(self, n: int) -> bool:
         """Whether the detector decides at its ``n``-th sample (a block boundary)."""
-        return n >= 2 * self.L + 1 and (n - 2 * self.L - 1) % max(1, self.L // 2) == 0
+        return n >= self.first and (n - self.first) % self.every == 0
 
     def finish(self) -> np.ndarray:
         """Instants decided by the last samples."""
@@ -128,6 +130,8 @@ class MotionGate:
 
     def __init__(self, dt, half_window, *, threshold=GATE_THRESHOLD):
         self.L = max(2, round(half_window / dt))
+        self.first = max(2 * self.L + 1, GATE_MIN_SAMPLES)  # the first check's sample count
+        self.every = max(1, self.L // 2)  # samples between checks
         s = np.arange(-self.L, self.L + 1) * float(dt)
         self.k = s / np.dot(s, s)
         self.threshold = float(threshold)
@@ -148,8 +152,7 @@ class MotionGate:
 
     def due(self, n: int) -> bool:
         """Whether the gate checks at its ``n``-th sample (a block boundary)."""
-        L = self.L
-        return n >= max(2 * L + 1, GATE_MIN_SAMPLES) and n % max(1, L // 2) == 0
+        return n >= self.first and n % self.every == 0
 
     def check(self, arr: np.ndarray) -> bool:
         """Check the samples ``arr`` (all of them so far); return whether the gate is open."""
@@ -181,6 +184,19 @@ class OnlineEstimate:
     switch_times: tuple[float, ...]
     new_switches: tuple[float, ...]
     time_since_switch: float
+
+
+def motion_gate(dt: float, dwell: float) -> MotionGate:
+    """The motion gate of a stream: slopes over a quarter of the dwell bound [s]."""
+    return MotionGate(dt, 0.25 * min(dwell, 1e3))
+
+
+def event_detector(
+    name: str | None, dt: float, dwell: float, threshold: float = DEFAULT_THRESHOLD
+) -> OnlineEventDetector | None:
+    """The event detector of a model whose switches are events of its output, else None."""
+    kind = EVENT_KINDS.get(name)
+    return OnlineEventDetector(kind, dt, 0.25 * dwell, threshold=threshold) if kind else None
 
 
 def may_start_matched_filter(moved: bool, est: Estimate) -> bool:
@@ -284,13 +300,8 @@ class OnlineIdentifier:
         self.switch_times: list[float] = []
         self._switch_tuple: tuple[float, ...] = ()
         self.last: OnlineEstimate | None = None
-        self.gate = MotionGate(self.dt, 0.25 * min(self.dwell, 1e3))
-        kind = EVENT_KINDS.get(self.name)
-        self.detector = (
-            OnlineEventDetector(kind, self.dt, 0.25 * self.dwell, threshold=self.threshold)
-            if kind
-            else None
-        )
+        self.gate = motion_gate(self.dt, self.dwell)
+        self.detector = event_detector(self.name, self.dt, self.dwell, self.threshold)
 
     def _start_matched_filter(self, params: dict[str, float]) -> np.ndarray:
         """Start the matched filter with the current coefficients; replay the samples."""

@@ -249,8 +249,16 @@ class OnlineSwitchDetector:
 
     def due(self, n: int) -> bool:
         """Whether a record of ``n`` samples completes a block of positions to decide."""
-        last = n - 1 - self.L - self.w  # positions whose scores and neighbours are known
-        return last - self.next_j + 1 >= self.w  # decide in blocks of half a support
+        return n >= self.due_at
+
+    @property
+    def due_at(self) -> int:
+        """The record length at which the next block is decided.
+
+        Positions up to ``n - 1 - L - w`` have their scores and neighbours; a block is
+        ``w`` (half a support) of them from ``next_j`` on.
+        """
+        return self.next_j + self.L + 2 * self.w
 
     def decide(self, y: np.ndarray, u: np.ndarray) -> np.ndarray:
         """The instants [s] decided on the record ``y``, ``u`` (all samples so far), if due."""
