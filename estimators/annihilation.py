@@ -669,8 +669,6 @@ def solve_accumulator(
     monomials: list[tuple[int, int]],
     n_unknowns: int,
     iterations: int = 8,
-    *,
-    per_row: bool = False,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Minimise ``phi(theta)^T G phi(theta)`` for a stack of accumulators.
 
@@ -682,12 +680,11 @@ def solve_accumulator(
         G: Accumulators, shape ``(n, M, M)``.
         monomials: The monomial index pairs, ``(0, 0)`` first.
         n_unknowns: ``P``.
-        iterations: Gauss-Newton iterations (several unknowns).
-        per_row: Several unknowns: a singular matrix (the linear least squares, a
-            Gauss-Newton step) falls back (to ``lstsq``, to stopping) in its own row only,
-            so each row gets the numbers of a stack of one (:func:`solve_rows`). False:
-            the whole stack falls back, as :meth:`AnnihilationEstimator.run` has always
-            done.
+        iterations: Gauss-Newton iterations (several unknowns). A singular matrix (of
+            the linear least squares, of a Gauss-Newton step) falls back (to ``lstsq``,
+            to stopping) in its own row only (:func:`solve_rows`), so each row gets the
+            numbers of a stack of one: the batch ``run`` equals the per-sample ``update``
+            also where some accumulators of a chunk are singular.
 
     Returns:
         ``theta`` ``(n, P)`` (NaN where ``G`` holds no information), the objective ``f``
@@ -728,37 +725,22 @@ def solve_accumulator(
         rest = np.arange(1, g.shape[1])
         g_rr = g[:, rest][:, :, rest]
         g_r0 = g[:, rest, 0]
-        if per_row:
-            x, singular = solve_rows(np.linalg.solve, g_rr, -g_r0[..., None])
-            x = x[..., 0]
-            for i in np.flatnonzero(singular):
-                x[i] = np.linalg.lstsq(g_rr[i], -g_r0[i], rcond=None)[0]
-        else:
-            try:
-                x = np.linalg.solve(g_rr, -g_r0[..., None])[..., 0]
-            except np.linalg.LinAlgError:
-                x = np.stack(
-                    [np.linalg.lstsq(a, -b, rcond=None)[0] for a, b in zip(g_rr, g_r0, strict=True)]
-                )
+        x, singular = solve_rows(np.linalg.solve, g_rr, -g_r0[..., None])
+        x = x[..., 0]
+        for i in np.flatnonzero(singular):
+            x[i] = np.linalg.lstsq(g_rr[i], -g_r0[i], rcond=None)[0]
         idx = [monomials.index((0, p + 1)) - 1 for p in range(n_unknowns)]
         th = x[:, idx]
-        active = np.ones(len(th), dtype=bool)  # per_row: the rows still iterating
+        active = np.ones(len(th), dtype=bool)  # the rows still iterating
         for _ in range(iterations):
             phi, jac = _monomial_jacobian(th, monomials)
             # J^T g phi and J^T g J by stacked matmuls (einsum's path was 7-10x slower)
             jac_t = jac.transpose(0, 2, 1)
             grad = (jac_t @ (g @ phi[..., None]))[..., 0]
             hess = jac_t @ (g @ jac)
-            if per_row:
-                step, singular = solve_rows(np.linalg.solve, hess, grad[..., None])
-                active &= ~singular
-                th = np.where(active[:, None], th - step[..., 0], th)
-                continue
-            try:
-                step = np.linalg.solve(hess, grad[..., None])[..., 0]
-            except np.linalg.LinAlgError:
-                break
-            th = th - step
+            step, singular = solve_rows(np.linalg.solve, hess, grad[..., None])
+            active &= ~singular
+            th = np.where(active[:, None], th - step[..., 0], th)
         theta[ok] = th
     phi, jac = _monomial_jacobian(np.nan_to_num(theta), monomials)
     f = (phi[:, None, :] @ (G @ phi[..., None]))[:, 0, 0]

@@ -1098,7 +1098,7 @@ class BatchAnnihilationEstimator:
         G[:, iu, ju] = self.G.T
         G[:, ju, iu] = self.G.T
         n_p = len(self.unknowns)
-        theta, f, normal = solve_accumulator(G, core.monomials, n_p, per_row=True)
+        theta, f, normal = solve_accumulator(G, core.monomials, n_p)
         Q4 = Q.reshape(core.n_groups, core.n_square, core.n_cols, self.num)
         gamma, zeta = first._gamma_zeta(Q4, np.nan_to_num(theta))
         inv, failed = solve_rows(np.linalg.inv, normal)

@@ -279,3 +279,19 @@ def test_pointwise_eigenvalues_are_exact_on_noise_free_data():
     # 90 % of the samples give the parameter pointwise to 1e-3 (the rest sit where the
     # pencil degenerates, e.g. at the zeros of alpha_2)
     assert np.nanquantile(np.abs(point / 1.3 - 1), 0.9) < 1e-3
+
+
+def test_run_equals_update_where_some_accumulators_are_singular():
+    # The ball with a force input: while the force is 0, m_inv leaves the accumulator
+    # (a singular linear least squares); the rows of one run chunk that are singular
+    # must fall back on their own, as the per-sample path does, not the whole chunk.
+    rng = np.random.default_rng(5)
+    n = 1200
+    t = np.arange(n) * 0.01
+    y = np.abs(np.sin(2.0 * t)) + 0.01 * rng.normal(size=n)
+    u = np.where(t < 5.0, 0.0, np.cos(3.0 * t))
+    batch = make_estimator("bouncing-ball", 0.01, with_input=True).run(t, y, u)
+    online = make_estimator("bouncing-ball", 0.01, with_input=True)
+    running = [online.update(ti, yi, ui).params for ti, yi, ui in zip(t, y, u, strict=True)]
+    for name, values in batch.params.items():
+        np.testing.assert_allclose([r[name] for r in running], values, rtol=1e-9, atol=0)
