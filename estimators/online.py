@@ -52,7 +52,9 @@ class OnlineEventDetector:
     soon as the sign on its far side is significant. With ``noise_std`` given the
     instants are those of the batch functions on the same samples (tested); without it,
     the noise std is re-estimated from the last :data:`NOISE_WINDOW` samples at each
-    block (the level then applies to the new positions only).
+    block and the whole record is scanned again at that level, of which only the
+    instants after the last one reported are new (a block costs O(n): the record is
+    rescanned, not only its new positions).
 
     Args:
         kind: ``"zero"`` or ``"extremum"``.
