@@ -478,6 +478,20 @@ def _rows(value: Any, rows: Array) -> Any:
     return a if a.ndim == 0 else a[rows]
 
 
+def _on_rows(advance: Callable[..., tuple], active: Array, states: tuple, params: tuple) -> tuple:
+    """``advance`` on the ``active`` rows only; the other rows' states come back unchanged.
+
+    ``states`` are the ``(N,)`` state arrays (copies, written in place), ``params`` the
+    parameters (arrays or scalars); ``advance`` returns the new states and the events
+    ``(row, Event)`` of its rows, renumbered here to the full arrays'.
+    """
+    rows = np.flatnonzero(active)
+    sub = advance(*(x[rows] for x in states), *(_rows(v, rows) for v in params))
+    for full, part in zip(states, sub[:-1], strict=True):
+        full[rows] = part
+    return (*states, [(int(rows[j]), e) for j, e in sub[-1]])
+
+
 def _slip_mode_vector(tau: Array, c1: Array, c2: Array, exclude: Any) -> Array:
     """:func:`~impulsive_gym.envs.friction_pendulum.slip_mode` on arrays (``-1``/``0``/``+1``)."""
     positive = (tau - c1 > 0.0) & (exclude != 1)
@@ -547,17 +561,9 @@ def advance_pendulum(
     mode = _state(mode, n, np.int64)
     friction = _state(friction, n)
     if active is not None:
-        rows = np.flatnonzero(active)
-        sub = advance_pendulum(
-            y[rows],
-            y_dot[rows],
-            mode[rows],
-            friction[rows],
-            *(_rows(v, rows) for v in (a0, c1, c2, u, t0, t1)),
+        return _on_rows(
+            advance_pendulum, active, (y, y_dot, mode, friction), (a0, c1, c2, u, t0, t1)
         )
-        for full, part in zip((y, y_dot, mode, friction), sub[:4], strict=True):
-            full[rows] = part
-        return y, y_dot, mode, friction, [(int(rows[j]), e) for j, e in sub[4]]
     a0, c1, c2, u = (_param(v, n) for v in (a0, c1, c2, u))
     t, t1 = _state(t0, n), _param(t1, n)
     events: list[tuple[int, Event]] = []
@@ -686,16 +692,8 @@ def advance_block(
     theta_dot = _state(theta_dot, n)
     tipped = _state(tipped, n, np.bool_)
     if active is not None:
-        rows = np.flatnonzero(active)
-        sub = advance_block(
-            theta[rows],
-            theta_dot[rows],
-            tipped[rows],
-            *(_rows(v, rows) for v in (alpha, p, r, g, rest_speed, u, t0, t1)),
-        )
-        for full, part in zip((theta, theta_dot, tipped), sub[:3], strict=True):
-            full[rows] = part
-        return theta, theta_dot, tipped, [(int(rows[j]), e) for j, e in sub[3]]
+        params = (alpha, p, r, g, rest_speed, u, t0, t1)
+        return _on_rows(advance_block, active, (theta, theta_dot, tipped), params)
     alpha, p, r, g, rest_speed, u = (_param(v, n) for v in (alpha, p, r, g, rest_speed, u))
     t, t1 = _state(t0, n), _param(t1, n)
     p2 = p * p
