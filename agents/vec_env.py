@@ -83,7 +83,8 @@ class SB3VecEnv(VecEnv):
                 infos[i]["terminal_observation"] = obs[i]
                 infos[i]["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
             first, _ = self.venv.reset(options={"reset_mask": dones})
-            obs = np.where(dones[:, None], first, obs) if obs.ndim == 2 else first
+            obs = obs.copy()
+            obs[dones] = first[dones]  # the ended copies' first samples, the others' as they were
         return obs, np.asarray(reward, dtype=np.float32), dones, infos
 
     def close(self) -> None:
