@@ -748,6 +748,27 @@ def solve_accumulator(
     return theta, f, normal
 
 
+def standard_errors(normal: np.ndarray, f: np.ndarray, n_eq: np.ndarray) -> np.ndarray:
+    """Standard errors of the minimisers of :func:`solve_accumulator`, a stack of rows.
+
+    ``sqrt(diag((J^T G J)^-1) f / n_eq)``: the Gauss-Newton covariance scaled by the
+    residual variance, ``inf`` in a row whose normal matrix is singular.
+
+    Args:
+        normal: ``J^T G J``, shape ``(n, P, P)``.
+        f: The objective at the minimiser, ``(n,)``.
+        n_eq: Equations less unknowns behind each row, ``(n,)``.
+
+    Returns:
+        Shape ``(n, P)``.
+    """
+    inv, failed = solve_rows(np.linalg.inv, normal)
+    diag = np.diagonal(inv, axis1=1, axis2=2)
+    se = np.sqrt(np.maximum(diag * (f / n_eq)[:, None], 0.0))
+    se[failed] = np.inf
+    return se
+
+
 def _quartic_argmin_scalar(G: list[list[float]]) -> float:
     """The one-unknown case of :func:`solve_accumulator` for one accumulator, in floats.
 
@@ -926,11 +947,7 @@ class AnnihilationEstimator:
         gamma, zeta = self._gamma_zeta(
             Q_last, np.nan_to_num(th)[None, :].repeat(Q_last.shape[-1], 0)
         )
-        try:
-            inv = np.linalg.inv(normal[0])
-            se = np.sqrt(np.maximum(np.diag(inv) * (f[0] / self._n_eq()), 0.0)).tolist()
-        except np.linalg.LinAlgError:
-            se = [math.inf] * len(th)
+        se = standard_errors(normal, f, np.array([float(self._n_eq())]))[0].tolist()
         return self._finish(th.tolist(), se, float(gamma[-1]), float(zeta[-1]))
 
     def _n_eq(self) -> int:

@@ -48,7 +48,7 @@ from .annihilation import (
     Estimate,
     EstimatorInputError,
     solve_accumulator,
-    solve_rows,
+    standard_errors,
 )
 from .filters import BSplineBank
 from .modulating import ModulatingFunction, SmoothStep, scalar_derivatives
@@ -1101,10 +1101,7 @@ class BatchAnnihilationEstimator:
         theta, f, normal = solve_accumulator(G, core.monomials, n_p)
         Q4 = Q.reshape(core.n_groups, core.n_square, core.n_cols, self.num)
         gamma, zeta = first._gamma_zeta(Q4, np.nan_to_num(theta))
-        inv, failed = solve_rows(np.linalg.inv, normal)
-        diag = np.diagonal(inv, axis1=1, axis2=2)
-        se = np.sqrt(np.maximum(diag * (f / self._next_n_eq())[:, None], 0.0))
-        se[failed] = np.inf
+        se = standard_errors(normal, f, self._next_n_eq())
         return theta, se, gamma, zeta
 
     def _finish(self, theta, se, gamma, zeta) -> BatchEstimate:
