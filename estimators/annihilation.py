@@ -808,6 +808,96 @@ def _quartic_argmin_scalar(G: list[list[float]]) -> float:
     return best
 
 
+def quartic_argmin(G: np.ndarray) -> np.ndarray:
+    """:func:`_quartic_argmin_scalar` for a stack of accumulators.
+
+    The same expressions on arrays: the Cardano root for every stream, the three
+    trigonometric roots for the streams whose discriminant is <= 0 (on that subset), the
+    same Newton steps (stopping per root where the derivative vanishes) and the same
+    choice of the smallest quartic. ``x**3`` is ``x*x*x`` here (numpy's power is slow and
+    differs from Python's in the last bit anyway, as its ``cbrt``, ``arccos``, ``cos``).
+
+    Args:
+        G: Upper triangles ``(g00, g01, g02, g11, g12, g22)``, shape ``(6, N)``.
+
+    Returns:
+        The minimiser of ``phi^T G phi``, ``phi = (1, a, a^2)``, shape ``(N,)`` (NaN while
+        ``G`` carries no information).
+    """
+    scale = np.abs(G).max(axis=0)
+    g = G / scale
+    _, g01, g02, g11, g12, g22 = g
+    ok = g22 > 1e-300  # False too where scale is 0, inf or NaN (g is NaN or 0 there)
+    s = 2 * g02 + g11
+    c2, c1, c0 = 1.5 * g12 / g22, 0.5 * s / g22, 0.5 * g01 / g22
+    c2c2 = c2 * c2
+    p = c1 - c2c2 / 3.0
+    q = 2.0 * (c2c2 * c2) / 27.0 - c2 * c1 / 3.0 + c0
+    qh, p3 = q / 2.0, p / 3.0
+    disc = qh * qh + p3 * p3 * p3
+    c2_3 = c2 / 3.0
+    sq = np.sqrt(disc)
+    mqh = -qh
+    x = np.cbrt(mqh + sq) + np.cbrt(mqh - sq) - c2_3  # Cardano (disc > 0)
+    cardano = disc > 0
+    trig = np.flatnonzero(~cardano & ok) if np.count_nonzero(cardano) < len(cardano) else ()
+    if len(trig):  # the trigonometric roots, where disc <= 0 (or NaN) and G informs
+        p3t, qt = p3[trig], q[trig]
+        r = np.sqrt(np.maximum(-p3t, 0.0))
+        arg = np.fmax(np.fmin(-qt / (2.0 * (r * r * r)), 1.0), -1.0)  # Python's min, max
+        phi = np.arccos(np.where(r == 0, 0.0, arg))
+        roots = 2 * r * np.cos((phi - _TWO_PI_K) / 3.0) - c2_3[trig]
+        x[trig] = roots[0]
+        # one Newton pass over the first roots of all and the two others of these
+        both = np.concatenate([trig, trig])
+        x = np.concatenate([x, roots[1], roots[2]])
+        c2, c1, c0 = (np.concatenate([c, c[both]]) for c in (c2, c1, c0))
+    x = _newton(x, c2, c1, c0)
+    if len(trig):  # the best of the three roots by the quartic (the first one on ties)
+        n, k = len(ok), len(trig)
+        roots = np.stack([x[trig], x[n : n + k], x[n + k :]])
+        x = x[:n]
+        gt = g[:, trig]
+        st = s[trig]
+        f = gt[0] + roots * (2 * gt[1] + roots * (st + roots * (2 * gt[4] + roots * gt[5])))
+        best, f_best = roots[0], f[0]
+        for k in (1, 2):
+            take = (f[k] < f_best) | np.isnan(best)
+            best = np.where(take, roots[k], best)
+            f_best = np.where(take, f[k], f_best)
+        x[trig] = best
+    return np.where(ok, x, np.nan)
+
+
+def _newton(x: np.ndarray, c2: np.ndarray, c1: np.ndarray, c0: np.ndarray) -> np.ndarray:
+    """Three Newton steps on ``x^3 + c2 x^2 + c1 x + c0``, a root staying where ``d = 0``.
+
+    ``d = 3 x x + 2 c2 x + c1`` and ``((x + c2) x + c1) x + c0`` as the scalar loop, in
+    place (the same operations in the same order).
+    """
+    c2x2 = 2 * c2
+    for _ in range(3):
+        d = 3.0 * x
+        d *= x
+        d += c2x2 * x
+        d += c1
+        step = x + c2
+        step *= x
+        step += c1
+        step *= x
+        step += c0
+        step /= d
+        if np.count_nonzero(d) < len(
+            d
+        ):  # d == 0: the scalar loop's break, the root stays (d stays 0)
+            step[d == 0] = 0.0
+        x = x - step
+    return x
+
+
+_TWO_PI_K = np.array([0.0, 2 * math.pi * 1, 2 * math.pi * 2])[:, None]
+
+
 def pointwise_eigenvalues(Q: np.ndarray, n_square: int = 2) -> np.ndarray:
     """Pointwise generalized eigenvalue of the square pencil ``Q_0 + a Q_1`` (eq. 26).
 
