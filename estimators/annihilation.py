@@ -672,9 +672,10 @@ def solve_accumulator(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Minimise ``phi(theta)^T G phi(theta)`` for a stack of accumulators.
 
-    One unknown: the exact global minimiser of the quartic (real roots of its derivative,
-    a cubic, as eigenvalues of its companion matrix). Several: the linear least squares in
-    the redundant vector of monomials (eq. 42), then Gauss-Newton on the quartic.
+    One unknown: the exact global minimiser of the quartic (the real roots of its
+    derivative, a cubic, by :func:`quartic_argmin`, the per-sample path's formulas).
+    Several: the linear least squares in the redundant vector of monomials (eq. 42),
+    then Gauss-Newton on the quartic.
 
     Args:
         G: Accumulators, shape ``(n, M, M)``.
@@ -696,29 +697,10 @@ def solve_accumulator(
     ok = np.isfinite(scale) & (scale > 0)
     if n_unknowns == 1 and ok.any():
         g = G[ok] / scale[ok, None, None]
-        g00, g01, g02 = g[:, 0, 0], g[:, 0, 1], g[:, 0, 2]
-        g11, g12, g22 = g[:, 1, 1], g[:, 1, 2], g[:, 2, 2]
-        # f = g00 + 2 g01 a + (2 g02 + g11) a^2 + 2 g12 a^3 + g22 a^4; f'/4 is monic below.
-        good = g22 > 1e-300
-        c2 = np.where(good, 1.5 * g12 / np.where(good, g22, 1.0), 0.0)
-        c1 = np.where(good, 0.5 * (2 * g02 + g11) / np.where(good, g22, 1.0), 0.0)
-        c0 = np.where(good, 0.5 * g01 / np.where(good, g22, 1.0), 0.0)
-        comp = np.zeros((len(g), 3, 3))
-        comp[:, 0, :] = -np.stack([c2, c1, c0], axis=1)
-        comp[:, 1, 0] = 1.0
-        comp[:, 2, 1] = 1.0
-        roots = np.linalg.eigvals(comp)
-        real = roots.real
-        is_real = np.abs(roots.imag) <= 1e-7 * np.maximum(1.0, np.abs(real))
-        vals = g00[:, None] + real * (
-            2 * g01[:, None]
-            + real * ((2 * g02 + g11)[:, None] + real * (2 * g12[:, None] + real * g22[:, None]))
-        )
-        vals = np.where(is_real, vals, np.inf)
-        pick = np.argmin(vals, axis=1)
-        a = real[np.arange(len(g)), pick]
-        a = np.where(good, a, np.nan)
-        theta[ok, 0] = a
+        # the per-sample path's formulas (Cardano / trigonometric roots of f'/4, Newton)
+        upper = g[:, np.array([0, 0, 0, 1, 1, 2]), np.array([0, 1, 2, 1, 2, 2])].T
+        with np.errstate(invalid="ignore", divide="ignore"):  # NaN where G is empty
+            theta[ok, 0] = quartic_argmin(upper)
     elif ok.any():
         g = G[ok] / scale[ok, None, None]
         # Linear least squares with phi_00 = 1 fixed (the redundant vector of eq. 42).
