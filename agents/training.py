@@ -47,6 +47,11 @@ TASKS = ("excite", "control")
 # The SB3 vector envs: a DummyVecEnv of single envs, or the plant's native vector env
 # (envs/vector.py) through SB3VecEnv (the control task: ExcitationReward is per env).
 VEC_ENVS = ("dummy", "native")
+# The keys a task section of tasks.yml (or of a --config's task: section) may hold.
+TASK_KEYS = {
+    "excite": ("variant", "energy_weight"),
+    "control": ("env_kwargs", "max_episode_steps", "dwell", "known"),
+}
 HYPERPARAMS = Path(__file__).with_name("hyperparams")
 # Keys of an algorithm section that are not keyword arguments of the algorithm.
 _META = ("n_timesteps", "policy", "n_envs", "action_noise_std", "normalize", "vec_env")
@@ -172,6 +177,12 @@ def resolve(
                 raise TrainingError(f"config[{key!r}] must be a mapping, actual value: {section!r}")
         algo_config = _merge(algo_config, user.get("algo", {}))
         task_config = _merge(task_config, user.get("task", {}))
+    unknown = sorted(set(task_config) - set(TASK_KEYS[task]))
+    if unknown:
+        raise TrainingError(
+            f"the {task} task section takes {list(TASK_KEYS[task])} (the section itself, "
+            f"not nested under {task!r}), actual keys: {unknown}"
+        )
     _normalize_kwargs(algo_config.get("normalize", False))  # checked before any run
     if vec_env is not None:
         algo_config["vec_env"] = vec_env

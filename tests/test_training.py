@@ -144,6 +144,8 @@ def test_excite_without_estimates_hides_them_from_the_agent():
         ({"timesteps": 0}, "timesteps"),
         ({"checkpoint_freq": 0}, "checkpoint_freq"),
         ({"config": {"algo": {"normalize": "yes"}}}, "normalize"),
+        ({"config": {"task": {"excite": {"variant": "truth-free"}}}}, r"actual keys: \['excite'\]"),
+        ({"task": "control", "config": {"task": {"dwel": 1.0}}}, r"actual keys: \['dwel'\]"),
     ],
 )
 def test_bad_requests_name_the_value(kwargs, match):
