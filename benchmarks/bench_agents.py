@@ -32,6 +32,7 @@ from impulsive_gym.agents.training import resolve, train
 EXCITE_PLANTS = ("impulsive/FrictionPendulum-v0", "impulsive/BouncingBall-v0")
 CONTROL_PLANTS = ("impulsive/RockingBlock-v0", "impulsive/BouncingBall-v0")
 EVAL_SEEDS = tuple(range(1000, 1005))
+CONTROL_EVAL_SEEDS = tuple(range(1000, 1010))  # per training seed (parameters drawn anew)
 
 
 def short(env_id: str) -> str:
@@ -72,21 +73,44 @@ def _row(results) -> dict:
     return row
 
 
-def control(env_id: str, algo: str, timesteps: int, out: Path, seeds: tuple[int, ...]):
-    """Train control agents with and without the estimates; their held-out returns."""
+def _control_run(job: tuple[str, str, int, bool, int, str]) -> dict:
+    """Train one control agent (a worker's job) and return its held-out evaluation."""
+    env_id, algo, timesteps, estimates, seed, out = job
+    spec = resolve(env_id, algo, "control", estimates=estimates, timesteps=timesteps, seed=seed)
+    tag = "est" if estimates else "noest"
+    folder = Path(out) / "models" / f"{short(env_id)}-control-{algo}-{tag}-s{seed}"
+    result = train(spec, folder, eval_seeds=CONTROL_EVAL_SEEDS)
+    return {"evaluation": result.evaluation, "seconds": result.seconds}
+
+
+def control(
+    env_id: str, algo: str, timesteps: int, out: Path, seeds: tuple[int, ...], workers: int = 1
+) -> list[dict]:
+    """Train control agents with and without the estimates; their held-out returns.
+
+    The ``2 len(seeds)`` trainings are independent and run on ``workers`` processes
+    (each with one torch thread); every run is seeded, so the numbers do not depend on
+    ``workers``.
+    """
+    jobs = [
+        (env_id, algo, timesteps, estimates, seed, str(out))
+        for estimates in (True, False)
+        for seed in seeds
+    ]
+    if workers > 1:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        spawn = multiprocessing.get_context("spawn")  # no fork of a process holding torch
+        with ProcessPoolExecutor(max_workers=workers, mp_context=spawn) as pool:
+            results = list(pool.map(_control_run, jobs))
+    else:
+        results = [_control_run(job) for job in jobs]
     rows = []
     for estimates in (True, False):
-        means, all_returns, seconds = [], [], 0.0
-        for seed in seeds:
-            spec = resolve(
-                env_id, algo, "control", estimates=estimates, timesteps=timesteps, seed=seed
-            )
-            tag = "est" if estimates else "noest"
-            folder = out / "models" / f"{short(env_id)}-control-{algo}-{tag}-s{seed}"
-            result = train(spec, folder, eval_seeds=EVAL_SEEDS)
-            means.append(result.evaluation["mean_return"])
-            all_returns += result.evaluation["returns"]
-            seconds += result.seconds
+        mine = [r for job, r in zip(jobs, results, strict=True) if job[3] == estimates]
+        means = [r["evaluation"]["mean_return"] for r in mine]
+        all_returns = [x for r in mine for x in r["evaluation"]["returns"]]
         rows.append(
             {
                 "env_id": env_id,
@@ -94,9 +118,10 @@ def control(env_id: str, algo: str, timesteps: int, out: Path, seeds: tuple[int,
                 "mean_return": float(np.mean(all_returns)),
                 "std_over_episodes": float(np.std(all_returns)),
                 "std_over_training_seeds": float(np.std(means)),
+                "seed_means": means,
                 "training_seeds": len(seeds),
                 "episodes": len(all_returns),
-                "train_seconds": seconds,
+                "train_seconds": float(sum(r["seconds"] for r in mine)),
             }
         )
     return rows
@@ -135,18 +160,19 @@ def write_control(rows: list[dict], path: Path, timesteps: int) -> None:
         f"# Control agents with and without the estimates ({timesteps} steps each)",
         "",
         "Return of the plant's own reward under parameter randomisation, held-out seeds "
-        f"{list(EVAL_SEEDS)} for each training seed.",
+        f"{CONTROL_EVAL_SEEDS[0]}-{CONTROL_EVAL_SEEDS[-1]} for each training seed.",
         "",
-        "| plant | agent | mean return | std (episodes) | std (training seeds) | episodes "
-        "| train time [s] |",
-        "|-------|-------|-------------|----------------|----------------------|----------"
-        "|----------------|",
+        "| plant | agent | mean return | std (episodes) | std (training seeds) "
+        "| training-seed means | episodes | train time [s] |",
+        "|-------|-------|-------------|----------------|----------------------"
+        "|---------------------|----------|----------------|",
     ]
     for r in rows:
+        seed_means = ", ".join(f"{m:.3g}" for m in r["seed_means"])
         lines.append(
             f"| {short(r['env_id'])} | {r['agent']} | {r['mean_return']:.4g} "
             f"| {r['std_over_episodes']:.3g} | {r['std_over_training_seeds']:.3g} "
-            f"| {r['episodes']} | {r['train_seconds']:.0f} |"
+            f"| {seed_means} | {r['episodes']} | {r['train_seconds']:.0f} |"
         )
     path.write_text("\n".join(lines) + "\n")
 
@@ -199,7 +225,10 @@ def main() -> None:
     parser.add_argument("--control-timesteps", type=int, default=100_000)
     parser.add_argument("--excite", nargs="*", default=list(EXCITE_PLANTS))
     parser.add_argument("--control", nargs="*", default=list(CONTROL_PLANTS))
-    parser.add_argument("--train-seeds", type=int, default=3, help="control: seeds per agent")
+    parser.add_argument("--train-seeds", type=int, default=5, help="control: seeds per agent")
+    parser.add_argument(
+        "--workers", type=int, default=1, help="control: trainings run in parallel processes"
+    )
     parser.add_argument("--out", type=Path, default=Path("results/agents"))
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
@@ -211,7 +240,9 @@ def main() -> None:
     control_rows = []
     for env_id in args.control:
         seeds = tuple(range(args.train_seeds))
-        control_rows += control(env_id, args.control_algo, args.control_timesteps, args.out, seeds)
+        control_rows += control(
+            env_id, args.control_algo, args.control_timesteps, args.out, seeds, args.workers
+        )
         print(f"control {env_id} done ({time.perf_counter() - start:.0f} s)", flush=True)
     write_excite(excite_rows, args.out / "excite.md", args.excite_timesteps)
     write_control(control_rows, args.out / "control.md", args.control_timesteps)

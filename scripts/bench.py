@@ -86,6 +86,7 @@ def bench(
     (best policy per plant marked *) and writes OUT/episodes.csv, summary.{csv,md,json}
     and PNG plots. The same seeds give the same files.
     """
+    _check_mode(click.get_current_context(), speed)
     if speed:
         _speed(out, seconds, num_envs)
         return
@@ -119,6 +120,24 @@ def bench(
         f"\n{len(results)} episodes in {time.perf_counter() - start:.0f} s; "
         f"wrote {', '.join(files)} to {out}/"
     )
+
+
+SWEEP_ONLY = ("seeds", "episodes", "workers", "no_refine", "backend", "address", "plants")
+SPEED_ONLY = ("seconds", "num_envs")
+
+
+def _check_mode(ctx: click.Context, speed: bool) -> None:
+    """Refuse options given on the command line that the chosen mode would ignore."""
+    ignored = SWEEP_ONLY if speed else SPEED_ONLY
+    given = [
+        "--" + name.replace("_", "-")
+        for name in ignored
+        if ctx.get_parameter_source(name) is click.core.ParameterSource.COMMANDLINE
+    ]
+    if given:
+        mode = "with --speed (it times every plant on fixed settings)"
+        mode = mode if speed else "without --speed"
+        raise click.UsageError(f"{', '.join(given)} has no effect {mode}, actual value: {given}")
 
 
 def _speed(out: Path, seconds: float, num_envs: int) -> None:

@@ -175,3 +175,19 @@ def test_bench_speed_refuses_a_bad_value():
     result = invoke("bench", "--speed", "--num-envs", "0")
     assert result.exit_code == 2
     assert "--num-envs" in result.output and "0" in result.output
+
+
+@pytest.mark.parametrize(
+    ("args", "named"),
+    [
+        (["--speed", "--plants", "thermostat"], "--plants"),
+        (["--speed", "--seeds", "0-1", "--no-refine"], "--seeds, --no-refine"),
+        (["--seconds", "2"], "--seconds"),
+        (["--num-envs", "8", "--plants", "thermostat"], "--num-envs"),
+    ],
+)
+def test_bench_refuses_options_its_mode_ignores(tmp_path, args, named):
+    result = invoke("bench", *args, "--out", str(tmp_path / "out"))
+    assert result.exit_code == 2
+    assert f"{named} has no effect" in result.output
+    assert not (tmp_path / "out").exists()  # refused before anything ran
