@@ -50,7 +50,7 @@ VEC_ENVS = ("dummy", "native")
 # The keys a task section of tasks.yml (or of a --config's task: section) may hold.
 TASK_KEYS = {
     "excite": ("variant", "energy_weight"),
-    "control": ("env_kwargs", "max_episode_steps", "dwell", "known"),
+    "control": ("env_kwargs", "max_episode_steps", "dwell", "known", "hold"),
 }
 HYPERPARAMS = Path(__file__).with_name("hyperparams")
 # Keys of an algorithm section that are not keyword arguments of the algorithm.
@@ -282,7 +282,12 @@ def make_env(spec: TrainSpec) -> gym.Env:
         spec.env_id, max_episode_steps=int(task["max_episode_steps"]), **task.get("env_kwargs", {})
     )
     if spec.estimates:
-        env = EstimatorWrapper(env, dwell=task.get("dwell"), known=tuple(task.get("known", ())))
+        env = EstimatorWrapper(
+            env,
+            dwell=task.get("dwell"),
+            known=tuple(task.get("known", ())),
+            hold=bool(task.get("hold", False)),
+        )
     return env
 
 
@@ -312,7 +317,10 @@ def make_vec(spec: TrainSpec, seed: int | None = None):
         )
         if spec.estimates:
             venv = VectorEstimatorWrapper(
-                venv, dwell=task.get("dwell"), known=tuple(task.get("known", ()))
+                venv,
+                dwell=task.get("dwell"),
+                known=tuple(task.get("known", ())),
+                hold=bool(task.get("hold", False)),
             )
         env = VecMonitor(SB3VecEnv(venv))
         env.seed(seed)

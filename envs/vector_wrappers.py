@@ -56,6 +56,8 @@ class VectorEstimatorWrapper(gym.vector.VectorWrapper):
         known: Parameters of the preset given to it at their true values in each
             episode (e.g. ``("m",)`` for the ball); they leave the observation.
         threshold: Detection threshold of the switch detectors (stds).
+        hold: Each copy's parameter features held at their last identifiable value, as
+            :class:`~.wrappers.EstimatorWrapper`'s ``hold``.
     """
 
     def __init__(
@@ -65,6 +67,7 @@ class VectorEstimatorWrapper(gym.vector.VectorWrapper):
         dwell: float | None = None,
         known: tuple[str, ...] | list[str] = (),
         threshold: float = DEFAULT_THRESHOLD,
+        hold: bool = False,
     ) -> None:
         super().__init__(env)
         base = env.unwrapped
@@ -86,6 +89,7 @@ class VectorEstimatorWrapper(gym.vector.VectorWrapper):
             )
         self.dwell = float(DEFAULT_DWELL[self.name] if dwell is None else dwell)
         self.threshold = float(threshold)
+        self.hold = bool(hold)
         n = base.num_envs
         kwargs = [self._preset_kwargs(e) for e in base.envs]
         self._common = {k: v for k, v in kwargs[0].items() if k == "with_input"}
@@ -217,6 +221,9 @@ class VectorEstimatorWrapper(gym.vector.VectorWrapper):
         feats[:, -1] = est.identifiable & self._moved
         np.nan_to_num(feats, copy=False, nan=0.0, posinf=_F32_MAX, neginf=-_F32_MAX)
         np.clip(feats, -_F32_MAX, _F32_MAX, out=feats)
+        if self.hold:  # not identifiable: the parameters held since the copy's last 1
+            held = feats[:, -1] == 0.0
+            feats[held, :-2] = self._features[held, :-2]
         self._features = feats if active is None else np.where(on[:, None], feats, self._features)
 
     def _estimator_of(self, i: int) -> Any:

@@ -151,6 +151,11 @@ class EstimatorWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         known: Parameters of the preset given to it at their true values in each
             episode (:meth:`ImpulsiveEnv.estimands`; e.g. ``("m",)``: the ball's mass
             weighed, only ``g`` estimated); they leave the observation.
+        hold: If True, each parameter feature is the estimate at the last sample where
+            the indicator was 1 (0 before the first): an agent then never sees the swings
+            of an estimate that is not yet identifiable (the ball's ``m`` spans -10..40
+            in its first samples). ``info["estimate"]`` is the running estimate either
+            way.
     """
 
     def __init__(
@@ -160,9 +165,10 @@ class EstimatorWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         *,
         dwell: float | None = None,
         known: tuple[str, ...] | list[str] = (),
+        hold: bool = False,
     ) -> None:
         gym.utils.RecordConstructorArgs.__init__(
-            self, estimator=estimator, dwell=dwell, known=tuple(known)
+            self, estimator=estimator, dwell=dwell, known=tuple(known), hold=bool(hold)
         )
         gym.Wrapper.__init__(self, env)
         base = env.unwrapped
@@ -173,6 +179,7 @@ class EstimatorWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
                 f"actual value: {estimator!r}"
             )
         self._preset = estimator is None
+        self._hold = bool(hold)
         self._dwell = dwell
         self._known = tuple(known)
         if self._known:
@@ -274,7 +281,10 @@ class EstimatorWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
                 float(since),
             )
         self._estimate = est
-        feats = [_finite32(est.params[n]) for n in names]
+        if self._hold and out is not None and not est.identifiable:
+            feats = list(self._features[: len(names)])  # the value held since the last 1
+        else:
+            feats = [_finite32(est.params[n]) for n in names]
         feats += [_finite32(since), float(est.identifiable)]
         self._features = np.array(feats, dtype=np.float64)
 

@@ -251,18 +251,23 @@ def test_sb3_adapter_refuses_same_step_autoreset():
 # ----------------------------------------------------------------------- estimator wrapper
 
 
-def _wrapped_pair(env_id, n, limit, **kwargs):
-    vec = VectorEstimatorWrapper(make_vec(env_id, n, max_episode_steps=limit, **kwargs))
+def _wrapped_pair(env_id, n, limit, hold=False, **kwargs):
+    vec = VectorEstimatorWrapper(make_vec(env_id, n, max_episode_steps=limit, **kwargs), hold=hold)
     singles = [
-        EstimatorWrapper(gym.make(env_id, max_episode_steps=limit, **kwargs)) for _ in range(n)
+        EstimatorWrapper(gym.make(env_id, max_episode_steps=limit, **kwargs), hold=hold)
+        for _ in range(n)
     ]
     return vec, singles
 
 
-@pytest.mark.parametrize("env_id", VECTOR_IDS)
-def test_vector_estimator_wrapper_equals_the_single_wrapper(env_id):
+@pytest.mark.parametrize(
+    ("env_id", "hold"),
+    [(env_id, False) for env_id in VECTOR_IDS]
+    + [("impulsive/BouncingBall-v0", True), ("impulsive/FrictionPendulum-v0", True)],
+)
+def test_vector_estimator_wrapper_equals_the_single_wrapper(env_id, hold):
     n, limit, n_steps = 3, 260, 560  # two autoresets; the detectors start and decide
-    vec, singles = _wrapped_pair(env_id, n, limit, noise_std=NOISE[env_id])
+    vec, singles = _wrapped_pair(env_id, n, limit, hold=hold, noise_std=NOISE[env_id])
     assert vec.single_observation_space == singles[0].observation_space
     obs, info = vec.reset(seed=2)
     for i, env in enumerate(singles):

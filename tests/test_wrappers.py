@@ -297,3 +297,28 @@ def test_known_parameters_come_from_the_env_and_leave_the_observation():
             make_estimator("bouncing-ball", 0.01, with_input=True),
             known=("m",),
         )
+
+
+def test_hold_shows_the_last_identifiable_estimate():
+    # the ball with a force: m swings widely before it is identifiable
+    make = lambda: gym.make("impulsive/BouncingBall-v0", dt=0.01, noise_std=0.01)  # noqa: E731
+    running, held = EstimatorWrapper(make()), EstimatorWrapper(make(), hold=True)
+    n_p = len(held.param_names)
+    for env in (running, held):
+        env.reset(seed=3, options={"y0": 10.0})
+    last = np.zeros(n_p, dtype=np.float32)
+    seen = {True: 0, False: 0}
+    for k in range(500):
+        action = np.array([0.5 * math.sin(2.0 * k * 0.01)], dtype=np.float32)
+        o_run, *_, i_run = running.step(action)
+        o_hold, *_, i_hold = held.step(action)
+        assert i_hold["estimate"] == i_run["estimate"]  # the info is the running estimate
+        np.testing.assert_array_equal(o_hold[-2:], o_run[-2:])  # time and indicator
+        flag = bool(o_hold[-1])
+        if flag:
+            last = o_run[3 : 3 + n_p]
+        np.testing.assert_array_equal(o_hold[3 : 3 + n_p], last)
+        seen[flag] += 1
+    assert seen[True] > 0 and seen[False] > 0  # both cases were exercised
+    held.reset(seed=4)
+    assert not held.step(np.zeros(1, dtype=np.float32))[0][3 : 3 + n_p].any()  # cleared
