@@ -43,6 +43,7 @@ import numpy as np
 import impulsive_gym.envs  # noqa: F401  (registers the ids)
 from impulsive_gym.envs import EstimatorWrapper
 from impulsive_gym.estimators import identify, naive_fit, segment_model
+from impulsive_gym.estimators.presets import model_values, reported_values
 from impulsive_gym.estimators.refine import RefineError
 
 from .policies import make_policy
@@ -241,9 +242,7 @@ def _refine(base, t, y, u, dwell) -> tuple[dict[str, float], dict[str, float]]:
         return nan, nan
     refined = {k: float(res.params.get(k, math.nan)) for k in truth}
     seg = segment_model(name, **kwargs)
-    start = dict(res.params_stage1)
-    if "m" in start:
-        start["m_inv"] = 1.0 / start.pop("m") if start["m"] else 0.0
+    start = model_values(res.params_stage1)
     theta0 = [start.get(k, math.nan) for k in seg.theta]
     if not all(math.isfinite(v) for v in theta0):
         return refined, nan
@@ -252,11 +251,7 @@ def _refine(base, t, y, u, dwell) -> tuple[dict[str, float], dict[str, float]]:
             fit = naive_fit(seg, t, y, u, theta0, max_nfev=NAIVE_NFEV)
     except (RefineError, ValueError, ArithmeticError, np.linalg.LinAlgError):
         return refined, nan
-    naive = dict(fit.theta)
-    if "m_inv" in naive:
-        m_inv = naive.pop("m_inv")
-        naive["m"] = 1.0 / m_inv if m_inv else math.inf
-    return refined, naive
+    return refined, reported_values(fit.theta)
 
 
 def _stamp(path: str | Path) -> int:

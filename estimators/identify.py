@@ -20,7 +20,15 @@ import math
 import numpy as np
 
 from .annihilation import Estimate
-from .presets import DEFAULT_DWELL, DESIGN, design, make_estimator, model_description
+from .presets import (
+    DEFAULT_DWELL,
+    DESIGN,
+    design,
+    make_estimator,
+    model_description,
+    model_values,
+    reported_values,
+)
 from .refine import RefineError, SegmentFit, fit_segments
 from .segments import segment_model, simulate
 from .switching import (
@@ -68,14 +76,6 @@ class Identification:
     fit: SegmentFit | None
     rounds: int
     stage1: Estimate | None = None
-
-
-def _report(name: str, values: dict[str, float]) -> dict[str, float]:
-    out = dict(values)
-    if "m_inv" in out:
-        m_inv = out.pop("m_inv")
-        out["m"] = 1.0 / m_inv if m_inv else math.inf
-    return out
 
 
 def identify(
@@ -132,12 +132,8 @@ def _identify(name, t, y, u, dwell, stage, with_input, threshold, alpha, g, know
     )
     stage1 = est.run(t - t[0], y, u if model.uses_input else None, diagnostics=False).final
     box["stage1"] = stage1
-    coefs = dict(stage1.params)
-    held = dict(known or {})
-    if "m" in held:
-        held["m_inv"] = 1.0 / held.pop("m")
-    if "m" in coefs:
-        coefs["m_inv"] = 1.0 / coefs.pop("m")
+    coefs = model_values(stage1.params)
+    held = model_values(known or {})
     coefs.update(held)
     filt = design(model.order, dt, dwell, *DESIGN[name]).filt
     ok = np.isfinite(y)
@@ -197,7 +193,7 @@ def _identify(name, t, y, u, dwell, stage, with_input, threshold, alpha, g, know
 def _result(name, coefs, fit, times, sigma, det, rounds) -> Identification:
     """The identification from a stage-2 fit (or stage 1's coefficients when it is None)."""
     if fit is None:
-        values = _report(name, coefs)
+        values = reported_values(coefs)
         return Identification(
             values,
             dict(values),
@@ -210,8 +206,8 @@ def _result(name, coefs, fit, times, sigma, det, rounds) -> Identification:
             rounds,
         )
     return Identification(
-        _report(name, coefs),
-        _report(name, fit.theta),
+        reported_values(coefs),
+        reported_values(fit.theta),
         dict(fit.stderr),
         np.asarray(times),
         fit.noise_std,

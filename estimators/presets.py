@@ -229,6 +229,30 @@ def check_support(config: EstimatorConfig, dwell: float) -> None:
         )
 
 
+# How a model unknown is reported: the ball's force term is linear in m_inv = 1 / m, and
+# m is what is reported (name, power).
+REPORTED = {"m_inv": ("m", -1.0)}
+
+
+def reported_values(values: Mapping[str, float]) -> dict[str, float]:
+    """Model unknowns to reported parameters (``m_inv`` to ``m = 1 / m_inv``, inf at 0)."""
+    out = {}
+    for name, value in values.items():
+        new, power = REPORTED.get(name, (name, 1.0))
+        out[new] = value if power == 1.0 else (value**power if value else math.inf)
+    return out
+
+
+def model_values(values: Mapping[str, float]) -> dict[str, float]:
+    """Reported parameters to model unknowns (``m`` to ``m_inv = 1 / m``, inf at 0)."""
+    back = {new: (name, 1.0 / power) for name, (new, power) in REPORTED.items()}
+    out = {}
+    for name, value in values.items():
+        old, power = back.get(name, (name, 1.0))
+        out[old] = value if power == 1.0 else (value**power if value else math.inf)
+    return out
+
+
 def make_estimator(
     name: str,
     dt: float,
@@ -260,12 +284,12 @@ def make_estimator(
     model = model_description(name, with_input=with_input, alpha=alpha, g=g)
     known = dict(known or {})
     if with_input and "m" in known:  # the model's unknown is m_inv = 1 / m
-        m = known.pop("m")
+        m = known["m"]
         if not (0 < m < math.inf):
             raise ValueError(f"known m must be finite and > 0 [kg], actual value: {m!r}")
-        known["m_inv"] = 1.0 / m
+        known = model_values(known)
     dwell = DEFAULT_DWELL[name] if dwell is None else float(dwell)
     config = design(model.order, dt, dwell, *DESIGN[name]) if config is None else config
     check_support(config, dwell)
-    report = {"m_inv": ("m", -1.0)} if with_input else None
+    report = dict(REPORTED) if with_input else None
     return AnnihilationEstimator(model, config, dt, known=known or None, report=report)
