@@ -28,6 +28,7 @@ from __future__ import annotations
 
 from typing import Any, ClassVar
 
+import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
@@ -50,14 +51,15 @@ class ImpulsiveVectorEnv(VectorEnv):
     Args:
         num_envs: Number of copies (an int >= 1).
         max_episode_steps: Steps after which a copy is truncated; None: never.
-        render_mode: Must be None (render a single env instead).
+        render_mode: None or ``"rgb_array"``: :meth:`render` then returns a tuple of each
+            copy's frame, drawn by its single env.
         **kwargs: The single env's arguments (parameters, ``dt``, ``noise``,
             ``noise_std``, ``randomize``, ...), the same for every copy; only the
             ``"analytic"`` backend is vectorised.
     """
 
     metadata: ClassVar[dict[str, Any]] = {
-        "render_modes": [],
+        "render_modes": ["rgb_array"],
         "autoreset_mode": AutoresetMode.NEXT_STEP,
     }
     env_class: ClassVar[type[ImpulsiveEnv]]
@@ -83,10 +85,10 @@ class ImpulsiveVectorEnv(VectorEnv):
                 f"max_episode_steps must be None or an integer >= 1, "
                 f"actual value: {max_episode_steps!r}"
             )
-        if render_mode is not None:
+        if render_mode not in (None, "rgb_array"):
             raise ValueError(
-                f"{name} does not render; make the single env with render_mode, "
-                f"actual value: {render_mode!r}"
+                f"{name} renders with render_mode None or 'rgb_array' (a tuple of the copies' "
+                f"frames; for a window, render a single env), actual value: {render_mode!r}"
             )
         if kwargs.get("backend", "analytic") != "analytic":
             raise ValueError(
@@ -94,11 +96,13 @@ class ImpulsiveVectorEnv(VectorEnv):
                 f"actual value: {kwargs['backend']!r}"
             )
         self.num_envs = int(num_envs)
-        self.envs = [self.env_class(**kwargs) for _ in range(self.num_envs)]
+        self.envs = [
+            self.env_class(render_mode=render_mode, **kwargs) for _ in range(self.num_envs)
+        ]
         env = self.envs[0]
         self.dt = env.dt
         self.max_episode_steps = None if max_episode_steps is None else int(max_episode_steps)
-        self.render_mode = None
+        self.render_mode = render_mode
         self.single_observation_space = env.observation_space
         self.single_action_space = env.action_space
         self.observation_space = batch_space(env.observation_space, self.num_envs)
@@ -188,6 +192,30 @@ class ImpulsiveVectorEnv(VectorEnv):
             truncated[resetting] = False
         self._autoreset = terminated | truncated
         return self._obs(), reward, terminated, truncated, self._info(n_switches)
+
+    def render(self) -> tuple[np.ndarray, ...] | None:
+        """Each copy's frame (``render_mode="rgb_array"``), as its single env draws it.
+
+        The copy's state, time and last input are written into the single env kept for
+        its resets (which reset overwrites), so the frame is the single env's for the
+        same trajectory.
+        """
+        if self.render_mode is None:
+            gym.logger.warn(
+                "render() without a render_mode; make the vector env with render_mode='rgb_array'"
+            )
+            return None
+        forced = not isinstance(self.single_action_space, spaces.Discrete)
+        frames = []
+        for i, env in enumerate(self.envs):
+            for attr in self.state_attrs:
+                kind = type(getattr(env, attr))
+                setattr(env, attr, kind(getattr(self, attr)[i]))
+            env.t = float(self.t[i])
+            if forced:
+                env.last_action = float(self.u_last[i])
+            frames.append(env.render())
+        return tuple(frames)
 
     def close_extras(self, **kwargs: Any) -> None:
         """Close the single envs kept for the resets."""

@@ -155,6 +155,30 @@ def test_infos_are_not_changed_by_later_steps():
         np.testing.assert_array_equal(info[key], value)
 
 
+@pytest.mark.parametrize("env_id", VECTOR_IDS)
+def test_render_gives_each_copys_single_env_frame(env_id):
+    pytest.importorskip("pygame")
+    n, n_steps = 2, 40
+    vec = make_vec(env_id, n, render_mode="rgb_array", noise_std=0.01)
+    singles = [gym.make(env_id, render_mode="rgb_array", noise_std=0.01) for _ in range(n)]
+    vec.reset(seed=5)
+    for i, env in enumerate(singles):
+        env.reset(seed=5 + i)
+    for k, a in enumerate(actions_for(vec.action_space, n_steps, seed=6)):
+        vec.step(a)
+        for i, env in enumerate(singles):
+            env.step(a[i])
+        if k % 13 == 12:
+            frames = vec.render()
+            assert len(frames) == n
+            for i, env in enumerate(singles):
+                np.testing.assert_array_equal(frames[i], env.render(), err_msg=f"{k}, {i}")
+    assert frames[0].ndim == 3 and frames[0].dtype == np.uint8 and frames[0].std() > 0
+    plain = make_vec(env_id, 1)
+    plain.reset(seed=0)
+    assert plain.render() is None  # no render_mode: a warning, no frame
+
+
 # ----------------------------------------------------------------------- bad input
 
 
@@ -164,7 +188,7 @@ def test_infos_are_not_changed_by_later_steps():
         ({"num_envs": 0}, "num_envs must be an integer >= 1, actual value: 0"),
         ({"num_envs": 2.5}, "num_envs must be an integer >= 1, actual value: 2.5"),
         ({"max_episode_steps": 0}, "max_episode_steps must be None or an integer >= 1"),
-        ({"render_mode": "rgb_array"}, "does not render.*'rgb_array'"),
+        ({"render_mode": "human"}, "render_mode None or 'rgb_array'.*actual value: 'human'"),
         ({"backend": "pymunk"}, "'analytic' backend only, actual value: 'pymunk'"),
         ({"noise_std": -1.0}, "noise_std must be a finite number >= 0.*-1.0"),
     ],
