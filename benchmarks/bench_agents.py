@@ -12,7 +12,7 @@ Writes ``results/agents/{excite,control}.md``, the plots and the models
 (``results/agents/models/...``; ``impulsive-gym evaluate --policy agent:PATH`` takes
 them). Run: ``python benchmarks/bench_agents.py [--excite-algo sac]
 [--excite-timesteps 30000] [--control-algo ppo] [--control-timesteps 100000]
-[--excite ID ...] [--control ID ...]``.
+[--excite ID ...] [--control ID ...] [--train-seeds 5] [--workers 2]``.
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ import json
 import math
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -30,7 +31,12 @@ from impulsive_gym.agents.evaluation import run_episode, summarize
 from impulsive_gym.agents.training import resolve, train
 
 EXCITE_PLANTS = ("impulsive/FrictionPendulum-v0", "impulsive/BouncingBall-v0")
-CONTROL_PLANTS = ("impulsive/RockingBlock-v0", "impulsive/BouncingBall-v0")
+CONTROL_PLANTS = (
+    "impulsive/FrictionPendulum-v0",
+    "impulsive/RockingBlock-v0",
+    "impulsive/Thermostat-v0",
+    "impulsive/BouncingBall-v0",
+)
 EVAL_SEEDS = tuple(range(1000, 1005))
 CONTROL_EVAL_SEEDS = tuple(range(1000, 1010))  # per training seed (parameters drawn anew)
 
@@ -74,7 +80,7 @@ def _row(results) -> dict:
 
 
 def _control_run(job: tuple[str, str, int, bool, int, str]) -> dict:
-    """Train one control agent (a worker's job) and return its held-out evaluation."""
+    """Train one control agent and return its held-out evaluation."""
     env_id, algo, timesteps, estimates, seed, out = job
     spec = resolve(env_id, algo, "control", estimates=estimates, timesteps=timesteps, seed=seed)
     tag = "est" if estimates else "noest"
@@ -83,32 +89,43 @@ def _control_run(job: tuple[str, str, int, bool, int, str]) -> dict:
     return {"evaluation": result.evaluation, "seconds": result.seconds}
 
 
-def control(
-    env_id: str, algo: str, timesteps: int, out: Path, seeds: tuple[int, ...], workers: int = 1
-) -> list[dict]:
-    """Train control agents with and without the estimates; their held-out returns.
+def _run_job(job: tuple) -> Any:
+    """One job of :func:`run_jobs`: ``("excite", args)`` or ``("control", args)``."""
+    kind, args = job
+    return excite(*args) if kind == "excite" else _control_run(args)
 
-    The ``2 len(seeds)`` trainings are independent and run on ``workers`` processes
-    (each with one torch thread); every run is seeded, so the numbers do not depend on
-    ``workers``.
+
+def run_jobs(jobs: list[tuple], workers: int) -> list:
+    """The jobs' results, in order, on ``workers`` processes (each with one torch thread).
+
+    Every run is seeded, so the numbers do not depend on ``workers``.
     """
-    jobs = [
-        (env_id, algo, timesteps, estimates, seed, str(out))
+    if workers <= 1:
+        return [_run_job(job) for job in jobs]
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    spawn = multiprocessing.get_context("spawn")  # no fork of a process holding torch
+    with ProcessPoolExecutor(max_workers=workers, mp_context=spawn) as pool:
+        return list(pool.map(_run_job, jobs))
+
+
+def control_jobs(
+    env_id: str, algo: str, timesteps: int, out: Path, seeds: tuple[int, ...]
+) -> list[tuple]:
+    """The trainings of the control comparison: with and without estimates, per seed."""
+    return [
+        ("control", (env_id, algo, timesteps, estimates, seed, str(out)))
         for estimates in (True, False)
         for seed in seeds
     ]
-    if workers > 1:
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor
 
-        spawn = multiprocessing.get_context("spawn")  # no fork of a process holding torch
-        with ProcessPoolExecutor(max_workers=workers, mp_context=spawn) as pool:
-            results = list(pool.map(_control_run, jobs))
-    else:
-        results = [_control_run(job) for job in jobs]
+
+def summarize_control(env_id: str, algo: str, jobs: list[tuple], results: list[dict]) -> list[dict]:
+    """The control table's two rows of a plant from its jobs' results."""
     rows = []
     for estimates in (True, False):
-        mine = [r for job, r in zip(jobs, results, strict=True) if job[3] == estimates]
+        mine = [r for (_, job), r in zip(jobs, results, strict=True) if job[3] == estimates]
         means = [r["evaluation"]["mean_return"] for r in mine]
         all_returns = [x for r in mine for x in r["evaluation"]["returns"]]
         rows.append(
@@ -119,7 +136,7 @@ def control(
                 "std_over_episodes": float(np.std(all_returns)),
                 "std_over_training_seeds": float(np.std(means)),
                 "seed_means": means,
-                "training_seeds": len(seeds),
+                "training_seeds": len(mine),
                 "episodes": len(all_returns),
                 "train_seconds": float(sum(r["seconds"] for r in mine)),
             }
@@ -227,29 +244,36 @@ def main() -> None:
     parser.add_argument("--control", nargs="*", default=list(CONTROL_PLANTS))
     parser.add_argument("--train-seeds", type=int, default=5, help="control: seeds per agent")
     parser.add_argument(
-        "--workers", type=int, default=1, help="control: trainings run in parallel processes"
+        "--workers", type=int, default=1, help="trainings run in parallel processes"
     )
     parser.add_argument("--out", type=Path, default=Path("results/agents"))
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
-    excite_rows = []
-    for env_id in args.excite:
-        excite_rows += excite(env_id, args.excite_algo, args.excite_timesteps, args.out, seed=0)
-        print(f"excite {env_id} done ({time.perf_counter() - start:.0f} s)", flush=True)
-    control_rows = []
-    for env_id in args.control:
-        seeds = tuple(range(args.train_seeds))
-        control_rows += control(
-            env_id, args.control_algo, args.control_timesteps, args.out, seeds, args.workers
-        )
-        print(f"control {env_id} done ({time.perf_counter() - start:.0f} s)", flush=True)
+    seeds = tuple(range(args.train_seeds))
+    jobs = [
+        ("excite", (env_id, args.excite_algo, args.excite_timesteps, args.out, 0))
+        for env_id in args.excite
+    ]
+    per_plant = {
+        env_id: control_jobs(env_id, args.control_algo, args.control_timesteps, args.out, seeds)
+        for env_id in args.control
+    }
+    for plant_jobs in per_plant.values():
+        jobs += plant_jobs
+    results = iter(run_jobs(jobs, args.workers))
+    excite_rows = [row for _ in args.excite for row in next(results)]
+    control_rows_all = []
+    for env_id, plant_jobs in per_plant.items():
+        mine = [next(results) for _ in plant_jobs]
+        control_rows_all += summarize_control(env_id, args.control_algo, plant_jobs, mine)
+    print(f"trained and evaluated in {time.perf_counter() - start:.0f} s", flush=True)
     write_excite(excite_rows, args.out / "excite.md", args.excite_timesteps)
-    write_control(control_rows, args.out / "control.md", args.control_timesteps)
+    write_control(control_rows_all, args.out / "control.md", args.control_timesteps)
     (args.out / "rows.json").write_text(
-        json.dumps({"excite": excite_rows, "control": control_rows}, indent=2, default=str)
+        json.dumps({"excite": excite_rows, "control": control_rows_all}, indent=2, default=str)
     )
-    plot(excite_rows, control_rows, args.out)
+    plot(excite_rows, control_rows_all, args.out)
     print((args.out / "excite.md").read_text())
     print((args.out / "control.md").read_text())
     print(f"({time.perf_counter() - start:.0f} s)")
