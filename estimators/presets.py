@@ -234,23 +234,23 @@ def check_support(config: EstimatorConfig, dwell: float) -> None:
 REPORTED = {"m_inv": ("m", -1.0)}
 
 
-def reported_values(values: Mapping[str, float]) -> dict[str, float]:
-    """Model unknowns to reported parameters (``m_inv`` to ``m = 1 / m_inv``, inf at 0)."""
+def _renamed(values: Mapping[str, float], table: Mapping[str, tuple[str, float]]):
+    """``values`` with each name in ``table`` renamed and raised to its power (0 -> inf)."""
     out = {}
     for name, value in values.items():
-        new, power = REPORTED.get(name, (name, 1.0))
+        new, power = table.get(name, (name, 1.0))
         out[new] = value if power == 1.0 else (value**power if value else math.inf)
     return out
 
 
+def reported_values(values: Mapping[str, float]) -> dict[str, float]:
+    """Model unknowns to reported parameters (``m_inv`` to ``m = 1 / m_inv``, inf at 0)."""
+    return _renamed(values, REPORTED)
+
+
 def model_values(values: Mapping[str, float]) -> dict[str, float]:
     """Reported parameters to model unknowns (``m`` to ``m_inv = 1 / m``, inf at 0)."""
-    back = {new: (name, 1.0 / power) for name, (new, power) in REPORTED.items()}
-    out = {}
-    for name, value in values.items():
-        old, power = back.get(name, (name, 1.0))
-        out[old] = value if power == 1.0 else (value**power if value else math.inf)
-    return out
+    return _renamed(values, {new: (name, 1.0 / p) for name, (new, p) in REPORTED.items()})
 
 
 def make_estimator(
