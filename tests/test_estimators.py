@@ -295,3 +295,12 @@ def test_run_equals_update_where_some_accumulators_are_singular():
     running = [online.update(ti, yi, ui).params for ti, yi, ui in zip(t, y, u, strict=True)]
     for name, values in batch.params.items():
         np.testing.assert_allclose([r[name] for r in running], values, rtol=1e-9, atol=0)
+
+
+def test_reported_and_model_values_are_inverse():
+    from impulsive_gym.estimators.presets import model_values, reported_values
+
+    assert reported_values({"g": 9.81, "m_inv": 0.5}) == {"g": 9.81, "m": 2.0}
+    assert model_values({"g": 9.81, "m": 2.0}) == {"g": 9.81, "m_inv": 0.5}
+    assert reported_values({"m_inv": 0.0}) == {"m": math.inf}
+    assert model_values(reported_values({"m_inv": 0.25})) == {"m_inv": 0.25}
