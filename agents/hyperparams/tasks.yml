@@ -4,7 +4,9 @@
 #   here are the reward's variant and energy weight.
 # control: the plant's own reward under the parameter randomisation given here
 #   (drawn at every reset), the episode length max_episode_steps, and the dwell bound
-#   of the estimator for --estimates (known: parameters given to it at their true values).
+#   of the estimator for --estimates (known: parameters given to it at their true values;
+#   hold: true shows each estimate at its last identifiable value, EstimatorWrapper's hold).
+#   A section takes only these keys; training refuses any other.
 impulsive/Thermostat-v0:
   excite: {variant: truth-free, energy_weight: 0.1}
   control:
