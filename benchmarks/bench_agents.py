@@ -11,7 +11,7 @@
 Writes ``results/agents/{excite,control}.md``, the plots and the models
 (``results/agents/models/...``; ``impulsive-gym evaluate --policy agent:PATH`` takes
 them). Run: ``python benchmarks/bench_agents.py [--excite-algo sac]
-[--excite-timesteps 30000] [--control-algo ppo] [--control-timesteps 100000]
+[--excite-timesteps 100000] [--control-algo ppo] [--control-timesteps 100000]
 [--excite ID ...] [--control ID ...] [--train-seeds 5] [--workers 2]``.
 """
 
@@ -237,7 +237,7 @@ def main() -> None:
     """Run both comparisons and write the tables and plots."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--excite-algo", default="sac")
-    parser.add_argument("--excite-timesteps", type=int, default=30_000)
+    parser.add_argument("--excite-timesteps", type=int, default=100_000)
     parser.add_argument("--control-algo", default="ppo")
     parser.add_argument("--control-timesteps", type=int, default=100_000)
     parser.add_argument("--excite", nargs="*", default=list(EXCITE_PLANTS))
