@@ -14,7 +14,9 @@ impulsive/Thermostat-v0:
     max_episode_steps: 500
     dwell: 1.0
 impulsive/BouncingBall-v0:
-  excite: {variant: truth-free, energy_weight: 0.1}
+  # privileged: SAC 100k lowered the learned input's stage-1 error from 28.4 % (truth-free)
+  # to 8.3 % (README, the agents' tables); the policy itself needs no truth
+  excite: {variant: privileged, energy_weight: 0.1}
   control:
     env_kwargs: {randomize: {g: [7.0, 12.0], e: [0.6, 0.9]}}
     max_episode_steps: 500
