@@ -299,6 +299,14 @@ def _substep(t: float, t1: float, scale: float, speed: float) -> tuple[float, fl
     return h, end
 
 
+def _substep_vector(t: Array, t1: Array, scale: Array, speed: Array) -> tuple[Array, Array]:
+    """:func:`_substep` on arrays: the same arithmetic, elementwise."""
+    h = THETA / np.where(scale > speed, scale, speed)
+    end = t + h
+    last = end >= t1
+    return np.where(last, t1 - t, h), np.where(last, t1, end)
+
+
 def pendulum_flow(
     y: float, y_dot: float, mode: int, accel: float, a0: float, t: float, t1: float
 ) -> tuple[float, float, float, bool]:
@@ -590,13 +598,7 @@ def advance_pendulum(
         x, v, m, ti, t1i = y[i], y_dot[i], mode[i].astype(np.float64), t[i], t1[i]
         accel = u[i] + np.where(m > 0.0, -c1[i], c2[i])
         b = -a0[i]
-        scale = _pendulum_scale(accel, b)
-        speed = abs(v)
-        h = THETA / np.where(scale > speed, scale, speed)
-        end = ti + h
-        last = end >= t1i
-        h = np.where(last, t1i - ti, h)
-        end = np.where(last, t1i, end)
+        h, end = _substep_vector(ti, t1i, _pendulum_scale(accel, b), abs(v))
         xs = coefficients_ab(x, v, vsin(x), vcos(x), accel, b)
         vs = velocity_coefficients(xs)
         x_h, v_h = horner(xs, h), horner(vs, h)
@@ -732,13 +734,7 @@ def advance_block(
         s_p, c_p = vsin(pivot), vcos(pivot)
         b = p2[i] * (c_p - ug[i] * s_p)
         c = -p2[i] * (s_p + ug[i] * c_p)
-        scale = step_scale(0.0, b, c)
-        speed = abs(v)
-        h = THETA / np.where(scale > speed, scale, speed)
-        end = ti + h
-        last = end >= t1i
-        h = np.where(last, t1i - ti, h)
-        end = np.where(last, t1i, end)
+        h, end = _substep_vector(ti, t1i, step_scale(0.0, b, c), abs(v))
         xs = coefficients_abc(th, v, vsin(th), vcos(th), 0.0, b, c)
         vs = velocity_coefficients(xs)
         x_h, v_h = horner(xs, h), horner(vs, h)

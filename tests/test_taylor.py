@@ -296,6 +296,21 @@ def _events_of(events, i):
     return [e for j, e in events if j == i]
 
 
+def _step_all(envs, actions):
+    """Step each single env with its action: (its event count before, the inputs held)."""
+    marks = [len(e.events) for e in envs]
+    u = [e.step(np.array([a], np.float32))[4]["input"] for e, a in zip(envs, actions, strict=True)]
+    return marks, np.array(u)
+
+
+def _assert_same_events(envs, marks, events, kinds):
+    """Each env's new events equal the vector call's for it; their kinds are counted."""
+    for i, env in enumerate(envs):
+        mine = _events_of(events, i)
+        assert env.events[marks[i] :] == mine
+        kinds.update(e.kind for e in mine)
+
+
 def test_vector_pendulum_equals_single_envs():
     n, steps = 8, 1500
     rng = np.random.default_rng(7)
@@ -318,23 +333,14 @@ def test_vector_pendulum_equals_single_envs():
     for k in range(steps):
         # Alternating strong and weak drives: slips, reversals, sticks and breakaways.
         actions = rng.uniform(-1, 1, n) * (0.1 if (k // 100) % 2 else 1.0)
-        marks = [len(e.events) for e in envs]
-        u = np.array(
-            [
-                e.step(np.array([a], np.float32))[4]["input"]
-                for e, a in zip(envs, actions, strict=True)
-            ]
-        )
+        marks, u = _step_all(envs, actions)
         y, y_dot, mode, friction, events = T.advance_pendulum(
             y, y_dot, mode, friction, a0, c1, c2, u, k * envs[0].dt, (k + 1) * envs[0].dt
         )
         assert np.array_equal(y, column("y")) and np.array_equal(y_dot, column("y_dot"))
         assert np.array_equal(mode, column("mode"))
         assert np.array_equal(friction, column("friction"))
-        for i, env in enumerate(envs):
-            mine = _events_of(events, i)
-            assert env.events[marks[i] :] == mine
-            kinds.update(e.kind for e in mine)
+        _assert_same_events(envs, marks, events, kinds)
     print(dict(kinds))
     assert kinds["reversal"] >= 50 and kinds["stick"] >= 10 and kinds["breakaway"] >= 10
 
@@ -366,23 +372,14 @@ def test_vector_block_equals_single_envs():
         if k % 50 == 0:
             push = rng.choice([-1.0, 1.0], n)
         actions = push if (k // 50) % 5 == 4 else rng.uniform(-0.3, 0.3, n)
-        marks = [len(e.events) for e in envs]
-        u = np.array(
-            [
-                e.step(np.array([a], np.float32))[4]["input"]
-                for e, a in zip(envs, actions, strict=True)
-            ]
-        )
+        marks, u = _step_all(envs, actions)
         theta, theta_dot, tipped, events = T.advance_block(
             theta, theta_dot, tipped, *params.values(), u, k * 0.01, (k + 1) * 0.01
         )
         assert np.array_equal(theta, column("theta"))
         assert np.array_equal(theta_dot, column("theta_dot"))
         assert np.array_equal(tipped, column("tipped"))
-        for i, env in enumerate(envs):
-            mine = _events_of(events, i)
-            assert env.events[marks[i] :] == mine
-            kinds.update(e.kind for e in mine)
+        _assert_same_events(envs, marks, events, kinds)
     print(dict(kinds))
     assert kinds["impact"] >= 100 and kinds["rest"] >= 1 and kinds["uplift"] >= 1
     assert kinds["tip"] >= 1
