@@ -256,6 +256,15 @@ class HideEstimates(gym.ObservationWrapper):
         return observation[: self.n_plant]
 
 
+def _estimator_options(task: Mapping[str, Any]) -> dict[str, Any]:
+    """The control task's options of the (single or vector) estimator wrapper."""
+    return {
+        "dwell": task.get("dwell"),
+        "known": tuple(task.get("known", ())),
+        "hold": bool(task.get("hold", False)),
+    }
+
+
 def make_env(spec: TrainSpec) -> gym.Env:
     """One training env of ``spec`` (the task's wrappers, the estimates shown or hidden)."""
     task = spec.task_config
@@ -282,12 +291,7 @@ def make_env(spec: TrainSpec) -> gym.Env:
         spec.env_id, max_episode_steps=int(task["max_episode_steps"]), **task.get("env_kwargs", {})
     )
     if spec.estimates:
-        env = EstimatorWrapper(
-            env,
-            dwell=task.get("dwell"),
-            known=tuple(task.get("known", ())),
-            hold=bool(task.get("hold", False)),
-        )
+        env = EstimatorWrapper(env, **_estimator_options(task))
     return env
 
 
@@ -316,12 +320,7 @@ def make_vec(spec: TrainSpec, seed: int | None = None):
             **task.get("env_kwargs", {}),
         )
         if spec.estimates:
-            venv = VectorEstimatorWrapper(
-                venv,
-                dwell=task.get("dwell"),
-                known=tuple(task.get("known", ())),
-                hold=bool(task.get("hold", False)),
-            )
+            venv = VectorEstimatorWrapper(venv, **_estimator_options(task))
         env = VecMonitor(SB3VecEnv(venv))
         env.seed(seed)
         return env
