@@ -16,7 +16,6 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from gymnasium import spaces
 
 from impulsive_gym.estimators.batched import BatchAnnihilationEstimator, BatchEstimate
 from impulsive_gym.estimators.online import (
@@ -30,7 +29,7 @@ from impulsive_gym.estimators.presets import DEFAULT_DWELL, make_estimator
 from impulsive_gym.estimators.switching import DEFAULT_THRESHOLD
 
 from .vector import ImpulsiveVectorEnv
-from .wrappers import preset_kwargs
+from .wrappers import check_known, features_box, preset_kwargs
 
 _F32_MAX = float(np.finfo(np.float32).max)
 _NEVER = np.iinfo(np.int64).max  # no decision due (the matched filter has not started)
@@ -81,12 +80,7 @@ class VectorEstimatorWrapper(gym.vector.VectorWrapper):
         self.name = single.model_name
         self.dt = base.dt
         self.known = tuple(known)
-        bad = [k for k in self.known if k not in single.estimands()]
-        if bad:
-            raise ValueError(
-                f"known must name parameters of the preset {sorted(single.estimands())}, "
-                f"actual value: {known!r}"
-            )
+        check_known(single, self.known)
         self.dwell = float(DEFAULT_DWELL[self.name] if dwell is None else dwell)
         self.threshold = float(threshold)
         self.hold = bool(hold)
@@ -110,14 +104,7 @@ class VectorEstimatorWrapper(gym.vector.VectorWrapper):
             single_est.report.get(name, (name, 1.0))[0] for name in single_est.unknowns
         )
         n_p = len(self.param_names)
-        low = np.array([-np.inf] * n_p + [0.0, 0.0], dtype=np.float32)
-        high = np.array([np.inf] * n_p + [np.inf, 1.0], dtype=np.float32)
-        space = base.single_observation_space
-        self.single_observation_space = spaces.Box(
-            np.concatenate([space.low.astype(np.float32), low]),
-            np.concatenate([space.high.astype(np.float32), high]),
-            dtype=np.float32,
-        )
+        self.single_observation_space = features_box(base.single_observation_space, n_p)
         self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, n)
         self._capacity = (base.max_episode_steps or 1000) + 2
         self._y = np.zeros((n, self._capacity))

@@ -104,6 +104,31 @@ def preset_kwargs(base: Any, known: tuple[str, ...] = ()) -> dict[str, Any]:
     return kwargs
 
 
+def check_known(base: Any, known: tuple[str, ...]) -> None:
+    """Raise ``ValueError`` unless each of ``known`` is a parameter of the env's preset."""
+    bad = [k for k in known if k not in base.estimands()]
+    if bad:
+        raise ValueError(
+            f"known must name parameters of the preset {sorted(base.estimands())}, "
+            f"actual value: {known!r}"
+        )
+
+
+def features_box(space: spaces.Box, n_p: int) -> spaces.Box:
+    """A 1-D Box observation followed by the estimator features (float32).
+
+    The features: ``n_p`` parameters, the time since the last switch [s] and the
+    identifiability indicator (0/1).
+    """
+    low = np.array([-np.inf] * n_p + [0.0, 0.0], dtype=np.float32)
+    high = np.array([np.inf] * n_p + [np.inf, 1.0], dtype=np.float32)
+    return spaces.Box(
+        np.concatenate([space.low.astype(np.float32), low]),
+        np.concatenate([space.high.astype(np.float32), high]),
+        dtype=np.float32,
+    )
+
+
 class EstimatorWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Append the running parameter estimate to the observation of an impulsive env.
 
@@ -185,12 +210,7 @@ class EstimatorWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if self._known:
             if not self._preset:
                 raise ValueError(f"known applies to the preset only, actual value: {known!r}")
-            bad = [k for k in self._known if k not in base.estimands()]
-            if bad:
-                raise ValueError(
-                    f"known must name parameters of the preset {sorted(base.estimands())}, "
-                    f"actual value: {known!r}"
-                )
+            check_known(base, self._known)
         # the preset's known constants (the block's alpha, g), rebuilt if a reset redraws them
         self._kwargs = self._preset_kwargs(base) if self._preset else {}
         if isinstance(estimator, OnlineIdentifier):
@@ -221,25 +241,19 @@ class EstimatorWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self._features = np.zeros(len(self.param_names) + 2)
         self._estimate: EstimateInfo | None = None
         n_p = len(self.param_names)
-        low = np.array([-np.inf] * n_p + [0.0, 0.0], dtype=np.float32)
-        high = np.array([np.inf] * n_p + [np.inf, 1.0], dtype=np.float32)
         space = env.observation_space
         if isinstance(space, spaces.Dict):
             self.observation_space = spaces.Dict(
                 {
                     **space.spaces,
-                    "estimate": spaces.Box(low[:n_p], high[:n_p], dtype=np.float32),
+                    "estimate": spaces.Box(-np.inf, np.inf, (n_p,), dtype=np.float32),
                     "time_since_switch": spaces.Box(0.0, np.inf, (1,), dtype=np.float32),
                     "identifiable": spaces.Box(0.0, 1.0, (1,), dtype=np.float32),
                 }
             )
             self.time_index = None
         elif isinstance(space, spaces.Box) and len(space.shape) == 1:
-            self.observation_space = spaces.Box(
-                np.concatenate([space.low.astype(np.float32), low]),
-                np.concatenate([space.high.astype(np.float32), high]),
-                dtype=np.float32,
-            )
+            self.observation_space = features_box(space, n_p)
             # the impulsive envs put the time last in their own observation
             self.time_index = space.shape[0] - 1
         else:
