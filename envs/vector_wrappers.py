@@ -218,7 +218,7 @@ class VectorEstimatorWrapper(gym.vector.VectorWrapper):
         key = repr(sorted(self._kwargs[i].items()))
         if key not in self._singles:
             self._singles[key] = make_estimator(
-                self.name, self.dt, dwell=self.dwell, **self._kwargs[i]
+                self.name, self.dt, dwell=self.dwell, switch_gate=False, **self._kwargs[i]
             )
         return self._singles[key]
 

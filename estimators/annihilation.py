@@ -61,10 +61,12 @@ from .filters import (
     StepCode,
     grid_samples,
 )
+from .gate import SwitchGate
 from .model import ModelDescription
 from .modulating import ModulatingFunction, SmoothStep, scalar_derivatives
 
 CHUNK = 16384  # samples per block of the batch path (bounds its memory)
+NOISE_CALIBRATION = 16  # supports of white noise behind the gate's noise Gram
 
 
 class EstimatorInputError(ValueError):
@@ -116,6 +118,8 @@ class Estimate:
             when ``gamma`` is zero.
         n_samples: Samples processed.
         n_missing: NaN samples replaced by the previous value.
+        gated: Whether ``params`` are the switch gate's (:mod:`.gate`) rather than the
+            minors'.
     """
 
     params: dict[str, float]
@@ -125,6 +129,7 @@ class Estimate:
     zeta: float
     n_samples: int
     n_missing: int = 0
+    gated: bool = False
 
 
 @dataclasses.dataclass
@@ -937,6 +942,10 @@ class AnnihilationEstimator:
             ``m``); identity by default.
         identifiable_rtol: Relative standard error below which the estimate counts as
             identifiable.
+        switch_gate: Threshold (in noise standard deviations) of the :class:`~.gate.SwitchGate`,
+            whose entrywise equations of the windows without a switch replace the
+            minors' estimate once it has accepted a support of windows; None: the
+            minors alone.
     """
 
     def __init__(
@@ -947,6 +956,7 @@ class AnnihilationEstimator:
         known: Mapping[str, float] | None = None,
         report: dict[str, tuple[str, float]] | None = None,
         identifiable_rtol: float = 0.02,
+        switch_gate: float | None = None,
     ) -> None:
         if not (0 < dt < math.inf):
             raise EstimatorInputError(f"dt must be finite and > 0 [s], actual value: {dt!r}")
@@ -958,6 +968,40 @@ class AnnihilationEstimator:
         self.report = dict(report or {})
         self.identifiable_rtol = float(identifiable_rtol)
         self.min_samples = math.ceil(config.support / self.dt) + 1
+        self.switch_gate = None if switch_gate is None else self._make_gate(float(switch_gate))
+
+    def _make_gate(self, threshold: float) -> SwitchGate:
+        """The gate, its noise Gram measured on a fixed white-noise record (then reset)."""
+        core = self.core
+        support = math.ceil(self.config.support / self.dt)
+        start = core.n_switch + support  # windows wholly after the modulating rise
+        n = start + NOISE_CALIBRATION * support
+        t = np.arange(n) * self.dt
+        zero = np.zeros(n)
+        noise = np.random.default_rng(0).standard_normal(n)
+        parts = []
+        for y in (noise, zero):
+            core.reset()
+            Q, _ = core.process(t, y, zero, all_rows=False)
+            parts.append(Q.reshape(core.n_groups, -1, n)[..., start:])
+        core.reset()
+        D = parts[0] - parts[1]  # the groups' noise part, (P + 1, R J, samples)
+        gram = np.einsum("pen,qen->pq", D, D) / D.shape[-1]
+        E = core.n_square * core.n_cols
+        return SwitchGate(core.n_groups, E, support, gram, threshold=threshold)
+
+    def _gated(self) -> bool:
+        return self.switch_gate is not None and self.switch_gate.ready
+
+    def _minors_theta(self) -> list[float]:
+        """The minors' running estimate after the latest sample (the gate's fallback)."""
+        core = self.core
+        G = core._G_list if core._G_list is not None else core.G.tolist()
+        if len(self.unknowns) == 1:
+            return [_quartic_argmin_scalar(G)]
+        return solve_accumulator(np.array(G)[None], core.monomials, len(self.unknowns))[0][
+            0
+        ].tolist()
 
     @property
     def n_samples(self) -> int:
@@ -967,6 +1011,8 @@ class AnnihilationEstimator:
     def reset(self) -> None:
         """Forget every sample."""
         self.core.reset()
+        if self.switch_gate is not None:
+            self.switch_gate.reset()
 
     # ------------------------------------------------------------------ helpers
 
@@ -1016,17 +1062,23 @@ class AnnihilationEstimator:
     def _estimate(self, G: np.ndarray, Q_last: np.ndarray) -> Estimate:
         theta, f, normal = solve_accumulator(G[None], self.core.monomials, len(self.unknowns))
         th = theta[0]
+        se = standard_errors(normal, f, np.array([float(self._n_eq())]))[0].tolist()
+        gated = self._gated()
+        if gated:
+            th, se = self.switch_gate.solve()
+            th = np.array(th)
         gamma, zeta = self._gamma_zeta(
             Q_last, np.nan_to_num(th)[None, :].repeat(Q_last.shape[-1], 0)
         )
-        se = standard_errors(normal, f, np.array([float(self._n_eq())]))[0].tolist()
-        return self._finish(th.tolist(), se, float(gamma[-1]), float(zeta[-1]))
+        return self._finish(th.tolist(), se, float(gamma[-1]), float(zeta[-1]), gated)
 
     def _n_eq(self) -> int:
         """Equations behind the least squares, less the unknowns (for the residual variance)."""
         return max(self.core.n * len(self.core.minors) - len(self.unknowns), 1)
 
-    def _finish(self, th: list[float], se: list[float], gamma: float, zeta: float) -> Estimate:
+    def _finish(
+        self, th: list[float], se: list[float], gamma: float, zeta: float, gated: bool = False
+    ) -> Estimate:
         """The :class:`Estimate` from the minimiser and its standard errors (plain floats)."""
         params, rel = {}, {}
         identifiable = self.core.n >= self.min_samples
@@ -1037,19 +1089,27 @@ class AnnihilationEstimator:
             new, shown = self._reported(name, value)
             params[new], rel[new] = float(shown), r
             identifiable = identifiable and math.isfinite(value) and r < self.identifiable_rtol
-        return Estimate(params, identifiable, rel, gamma, zeta, self.core.n, self.core.n_missing)
+        return Estimate(
+            params, identifiable, rel, gamma, zeta, self.core.n, self.core.n_missing, gated
+        )
 
     def _estimate_scalar(self, G: list[list[float]], Q: list[float]) -> Estimate:
         """:meth:`_estimate` for one unknown, in plain floats (the online path)."""
-        a = _quartic_argmin_scalar(G)
-        (g00, g01, g02), (_, g11, g12), (_, _, g22) = G
-        if a == a:  # not NaN: f = phi^T G phi and the normal dphi^T G dphi, phi = (1, a, a^2)
-            f = g00 + a * (2 * g01 + a * ((2 * g02 + g11) + a * (2 * g12 + a * g22)))
-            normal = g11 + a * (4 * g12 + 4 * a * g22)
-            a0 = a
+        gate = self.switch_gate
+        gated = gate is not None and gate.n_accepted >= gate.min_accepted  # gate.ready
+        if gated:  # the gate's estimate: the minors' quartic is not needed
+            (a,), (se,) = self.switch_gate.solve()
+            a0 = a if a == a else 0.0
         else:
-            f = normal = math.nan
-            a0 = 0.0
+            a, se = _quartic_argmin_scalar(G), None
+            (g00, g01, g02), (_, g11, g12), (_, _, g22) = G
+            if a == a:  # not NaN: f = phi^T G phi, the normal dphi^T G dphi, phi = (1, a, a^2)
+                f = g00 + a * (2 * g01 + a * ((2 * g02 + g11) + a * (2 * g12 + a * g22)))
+                normal = g11 + a * (4 * g12 + 4 * a * g22)
+                a0 = a
+            else:
+                f = normal = math.nan
+                a0 = 0.0
         # gamma and zeta of P(theta, t) = Q_0 + theta Q_1 at this sample (index r J + j)
         n_cols = self.core.n_cols
         half = self.core.n_square * n_cols
@@ -1065,11 +1125,29 @@ class AnnihilationEstimator:
                 sq += p * p
         gamma = math.sqrt(sq)
         zeta = cross / den if gamma > 0 and den else math.nan
-        try:
-            se = math.sqrt(max((f / self._n_eq()) / normal, 0.0))
-        except (ZeroDivisionError, ValueError):
-            se = math.inf
-        return self._finish([a], [se], gamma, zeta)
+        if se is None:
+            try:
+                se = math.sqrt(max((f / self._n_eq()) / normal, 0.0))
+            except (ZeroDivisionError, ValueError):
+                se = math.inf
+        return self._finish([a], [se], gamma, zeta, gated)
+
+    def _gate_chunk(self, Q, y, Gu, G_before, pick, theta) -> None:
+        """Run the gate over a chunk; its estimate replaces ``theta[pick]`` where ready."""
+        core, n_p = self.core, len(self.unknowns)
+
+        def fallback(ks: np.ndarray) -> np.ndarray:
+            G = core.expand(Gu[np.maximum(ks - 1, 0)])
+            if len(ks) and ks[0] == 0:
+                G[0] = G_before
+            return solve_accumulator(G, core.monomials, n_p)[0]
+
+        E = core.n_square * core.n_cols
+        Qsq = Q[:, : core.n_square].reshape(core.n_groups, E, Q.shape[-1])
+        acc, count = self.switch_gate.process(Qsq, y, fallback)
+        ready = pick[count[pick] >= self.switch_gate.min_accepted]
+        if len(ready):
+            theta[ready] = self.switch_gate.solve_stack(acc[ready])
 
     def _gamma_zeta(self, Q: np.ndarray, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         Q = Q[:, : self.core.n_square]
@@ -1089,7 +1167,13 @@ class AnnihilationEstimator:
         expected = self.core.n * self.dt
         if self._off_grid(float(t), expected):
             raise self._grid_error(self.core.n, t, expected)
+        gate = self.switch_gate
+        fallback = None
+        if gate is not None and gate.n % gate.support == 0:  # gate.due(), inlined
+            fallback = self._minors_theta()
         Q, G = self.core.step(expected, float(y), 0.0 if u is None else float(u))
+        if gate is not None:
+            gate.step(Q, float(y), fallback)
         if len(self.unknowns) == 1:
             return self._estimate_scalar(G, Q)
         # several unknowns: the accumulator's least squares and Gauss-Newton in numpy
@@ -1134,6 +1218,8 @@ class AnnihilationEstimator:
         start0 = self.core.n
         for lo in range(0, n, CHUNK):
             hi = min(lo + CHUNK, n)
+            G_before = np.array(self.core._G_list) if self.core._G_list is not None else None
+            G_before = self.core.G.copy() if G_before is None else G_before
             Q, Gu = self.core.process(t[lo:hi], y[lo:hi], u[lo:hi], all_rows=diagnostics)
             gidx = start0 + lo + np.arange(hi - lo)
             pick = np.flatnonzero(gidx % every == 0)
@@ -1141,6 +1227,8 @@ class AnnihilationEstimator:
                 G = self.core.expand(Gu[pick])
                 theta, _, _ = solve_accumulator(G, self.core.monomials, n_p)
                 theta_all[lo + pick] = theta
+            if self.switch_gate is not None:
+                self._gate_chunk(Q, y[lo:hi], Gu, G_before, pick, theta_all[lo:hi])
             if point is not None and diagnostics:
                 point[lo:hi] = pointwise_eigenvalues(Q)
             # hold the last computed estimate between strided samples

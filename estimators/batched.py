@@ -425,6 +425,11 @@ class BatchAnnihilationEstimator:
         for i, e in enumerate(ests):
             if not isinstance(e, AnnihilationEstimator):
                 raise ValueError(f"estimator {i} is not an AnnihilationEstimator: {e!r}")
+            if e.switch_gate is not None:
+                raise ValueError(
+                    f"estimator {i} has a switch gate (threshold {e.switch_gate.threshold!r}), "
+                    "which the batched estimator does not vectorise: make it with switch_gate=False"
+                )
         key0 = _config_key(ests[0])
         for i, e in enumerate(ests[1:], 1):
             if e is ests[0]:
@@ -652,6 +657,7 @@ class BatchAnnihilationEstimator:
 
         if isinstance(num, bool) or not isinstance(num, int) or num < 1:
             raise ValueError(f"num must be an integer >= 1, actual value: {num!r}")
+        preset.setdefault("switch_gate", False)  # the minors alone (no vectorised gate)
         base = make_estimator(name, dt, dwell=dwell, **preset)
         if known_per_env is None:
             return cls([base] * num)

@@ -127,8 +127,15 @@ def _identify(name, t, y, u, dwell, stage, with_input, threshold, alpha, g, know
     model = model_description(name, with_input=with_input, alpha=alpha, g=g)
     if u is None:
         u = np.zeros_like(y)
-    est = make_estimator(
-        name, dt, dwell=dwell, with_input=with_input, alpha=alpha, g=g, known=known
+    est = make_estimator(  # stage 1 of the two-stage method: the minors alone
+        name,
+        dt,
+        dwell=dwell,
+        with_input=with_input,
+        alpha=alpha,
+        g=g,
+        known=known,
+        switch_gate=False,
     )
     stage1 = est.run(t - t[0], y, u if model.uses_input else None, diagnostics=False).final
     box["stage1"] = stage1

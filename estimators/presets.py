@@ -65,6 +65,15 @@ DESIGN = {
 
 MODELS = ("thermostat", "bouncing-ball", "rocking-block", "friction-pendulum")
 
+# The switch gate's threshold per model, in noise standard deviations (absent: off).
+# Measured at the seed's noise over 20 seeds (benchmarks/bench_estimators.py), median
+# (p90) error without and with the gate: thermostat 2.4 (11) % and 1.8 (4.1) %, ball
+# 12.6 (21) % and 2.7 (5.8) %, block 3.2 % either way on the 3 s record (the gate never
+# has a support of switch-free windows there; 2.4 % and 0.7 % over 6 s). The pendulum's
+# minors are better in the median, 0.75 % against 0.81 % (p90 3.3 % against 1.1 %),
+# and cost 2-4 us a sample less: its gate is off (``switch_gate=3.0`` turns it on).
+GATE = {"thermostat": 3.0, "bouncing-ball": 3.0, "rocking-block": 3.0}
+
 # Default lower bounds on the dwell time [s] for the envs' default parameters.
 DEFAULT_DWELL = {
     "thermostat": 1.0,  # the bands' inner edges are 1.07 s apart at a = 1.3, b = 6.5
@@ -263,6 +272,7 @@ def make_estimator(
     alpha: float = 0.25,
     g: float = 9.81,
     config: EstimatorConfig | None = None,
+    switch_gate: bool | float | None = True,
 ) -> AnnihilationEstimator:
     """The preset estimator of a plant.
 
@@ -276,6 +286,8 @@ def make_estimator(
         g: Block only: gravity [m/s^2].
         config: A hand-made filter design instead of the preset's (checked against the
             dwell bound).
+        switch_gate: The :class:`~.gate.SwitchGate`: True, the preset's (:data:`GATE`);
+            False or None, off (the minors alone); a number, on with that threshold.
 
     Returns:
         The estimator; its unknowns are ``a`` (thermostat), ``g`` and ``m`` (ball),
@@ -292,4 +304,15 @@ def make_estimator(
     config = design(model.order, dt, dwell, *DESIGN[name]) if config is None else config
     check_support(config, dwell)
     report = dict(REPORTED) if with_input else None
-    return AnnihilationEstimator(model, config, dt, known=known or None, report=report)
+    gate = switch_gate
+    if gate is True:
+        gate = GATE.get(name)
+    elif gate is False or gate is None:
+        gate = None
+    elif not (isinstance(gate, (int, float)) and 0 < gate < math.inf):
+        raise ValueError(
+            f"switch_gate must be a bool or a finite number > 0, actual value: {gate!r}"
+        )
+    return AnnihilationEstimator(
+        model, config, dt, known=known or None, report=report, switch_gate=gate
+    )

@@ -56,7 +56,7 @@ def singles_for(name, dt, kw, known):
     for i in range(N):
         extra = dict(known[i]) if known else {}
         coefs = {k: extra.pop(k) for k in list(extra) if k == "m"}
-        out.append(make_estimator(name, dt, known=coefs or None, **kw, **extra))
+        out.append(make_estimator(name, dt, known=coefs or None, switch_gate=False, **kw, **extra))
     return out
 
 
@@ -82,7 +82,9 @@ def run_both(name, dt, kw, known, reset_known, steps=None):
                 batch.set_known(2, reset_known)
                 new = {**(known[2] if known else {}), **reset_known}
                 coefs = {k: new.pop(k) for k in list(new) if k == "m"}
-                singles[2] = make_estimator(name, dt, known=coefs or None, **kw, **new)
+                singles[2] = make_estimator(
+                    name, dt, known=coefs or None, switch_gate=False, **kw, **new
+                )
         est = batch.update(y[k], u[k] if uses_input else None)
         got.append([est.stream(i) for i in range(N)])
         want.append(
@@ -212,7 +214,7 @@ def test_bad_inputs_name_the_bad_value():
 
 
 def test_mismatched_estimators_are_refused():
-    base = make_estimator("thermostat", 0.01)
+    base = make_estimator("thermostat", 0.01, switch_gate=False)
     with pytest.raises(ValueError, match="at least one estimator"):
         BatchAnnihilationEstimator([])
     with pytest.raises(ValueError, match="estimator 1 is not an AnnihilationEstimator"):
@@ -220,21 +222,34 @@ def test_mismatched_estimators_are_refused():
     with pytest.raises(
         ValueError, match=r"estimator 1 differs from estimator 0 in dt: 0.02 != 0.01"
     ):
-        BatchAnnihilationEstimator([base, make_estimator("thermostat", 0.02)])
+        BatchAnnihilationEstimator([base, make_estimator("thermostat", 0.02, switch_gate=False)])
     with pytest.raises(ValueError, match=r"estimator 2 differs .* in config.filt"):
-        BatchAnnihilationEstimator([base, base, make_estimator("thermostat", 0.01, dwell=0.9)])
+        BatchAnnihilationEstimator(
+            [base, base, make_estimator("thermostat", 0.01, switch_gate=False, dwell=0.9)]
+        )
     with pytest.raises(ValueError, match=r"in model\.name: 'bouncing-ball' != 'thermostat'"):
-        BatchAnnihilationEstimator([base, make_estimator("bouncing-ball", 0.01, dwell=1.0)])
-    ball = make_estimator("bouncing-ball", 0.01, with_input=True)
-    ball_m = make_estimator("bouncing-ball", 0.01, with_input=True, known={"m": 2.0})
+        BatchAnnihilationEstimator(
+            [base, make_estimator("bouncing-ball", 0.01, switch_gate=False, dwell=1.0)]
+        )
+    ball = make_estimator("bouncing-ball", 0.01, switch_gate=False, with_input=True)
+    ball_m = make_estimator(
+        "bouncing-ball", 0.01, switch_gate=False, with_input=True, known={"m": 2.0}
+    )
     with pytest.raises(ValueError, match=r"in known unknowns: \('m_inv',\) != \(\)"):
         BatchAnnihilationEstimator([ball, ball_m])
     # the same preset twice (distinct objects) and different known values are fine
-    other = make_estimator("bouncing-ball", 0.01, with_input=True, known={"m": 3.0})
+    other = make_estimator(
+        "bouncing-ball", 0.01, switch_gate=False, with_input=True, known={"m": 3.0}
+    )
     batch = BatchAnnihilationEstimator([ball_m, other])
     assert [batch.known_of(i)["m_inv"] for i in range(2)] == [0.5, 1 / 3.0]
-    blocks = [make_estimator("rocking-block", 0.005, alpha=a) for a in (0.2, 0.3)]
+    blocks = [
+        make_estimator("rocking-block", 0.005, switch_gate=False, alpha=a) for a in (0.2, 0.3)
+    ]
     assert BatchAnnihilationEstimator(blocks).known_of(1) == {"alpha": 0.3, "g": 9.81}
+    gated = make_estimator("thermostat", 0.01)
+    with pytest.raises(ValueError, match=r"estimator 0 has a switch gate \(threshold 3.0\)"):
+        BatchAnnihilationEstimator([gated])
 
 
 # ---------------------------------------------------------------------- active masks

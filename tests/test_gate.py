@@ -1,0 +1,113 @@
+"""The switch gate: switch-free windows found from the data, online == batch, bad input."""
+
+import math
+import re
+
+import numpy as np
+import pytest
+
+from impulsive_gym.envs.rollout import relative_noise, rollout
+from impulsive_gym.estimators import make_estimator
+from impulsive_gym.estimators.gate import SwitchGate
+
+DT = 0.02
+
+
+def noisy_ball(seed=0, level=0.03):
+    """The benchmark's ball (dropped from 10 m, 9 s at 50 Hz) with Gaussian noise."""
+    rec = rollout("impulsive/BouncingBall-v0", 9.0, seed=seed, options={"y0": 10.0}, dt=DT)
+    noise = relative_noise(np.random.default_rng(seed), rec.y_true, level, "gaussian")
+    return rec.t, rec.y_true + noise, rec.switch_times
+
+
+def test_accepted_windows_hold_no_impact_and_give_the_estimate():
+    t, y, impacts = noisy_ball()
+    est = make_estimator("bouncing-ball", DT, dwell=0.9)
+    core, gate = est.core, est.switch_gate
+    Q, _ = core.process(t, y, np.zeros_like(y), all_rows=False)
+    E = core.n_square * core.n_cols
+    entries = Q.reshape(core.n_groups, E, len(t))
+    acc, count = gate.process(entries, y, lambda ks: np.full((len(ks), 1), 9.81))
+    decided_at = np.flatnonzero(np.diff(np.r_[0, count]) > 0)
+    window = decided_at - gate.lag  # the accepted windows (sample of their right end)
+    assert len(window) > 0.25 * len(t)
+    support = est.config.support
+    for tk in impacts:  # a window (t - S, t] holding an impact is never accepted
+        assert not np.any((t[window] > tk) & (t[window] - support < tk + DT))
+    # the estimate is the entrywise least squares A + g B = 0 over exactly those windows
+    A, B = entries[0][:, window], entries[1][:, window]
+    g = -np.sum(A * B) / np.sum(B * B)
+    assert gate.solve_stack(acc[-1:])[0, 0] == pytest.approx(g, rel=1e-12)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_ball_at_the_seeds_noise_is_within_5_percent(seed):
+    # the minors alone: 12.6 % median over the benchmark's 20 seeds
+    t, y, _ = noisy_ball(seed)
+    final = make_estimator("bouncing-ball", DT, dwell=0.9).run(t, y, every=50).final
+    assert final.gated
+    assert abs(final.params["g"] / 9.81 - 1) < 0.05
+
+
+def test_noise_std_is_found_from_the_data():
+    t, y, _ = noisy_ball(1, level=0.01)
+    est = make_estimator("bouncing-ball", DT, dwell=0.9)
+    est.run(t, y, every=len(t))
+    true_std = 0.01 * np.max(np.abs(y))
+    assert est.switch_gate.sigma == pytest.approx(true_std, rel=0.15)
+
+
+@pytest.mark.parametrize("model", ["bouncing-ball", "thermostat"])
+def test_online_equals_batch_and_chunks_with_the_gate(model):
+    rng = np.random.default_rng(7)
+    if model == "bouncing-ball":
+        t, y, _ = noisy_ball(2)
+    else:
+        t = np.arange(3000) * DT
+        y = 2.5 + np.abs(((t / 1.7) % 2.0) - 1.0) + rng.normal(0, 0.02, len(t))
+    y[[150, 151, 300]] = np.nan
+    batch = make_estimator(model, DT).run(t, y)
+    assert batch.final.gated
+    name = next(iter(batch.params))
+    online = make_estimator(model, DT)
+    running = [online.update(ti, yi).params[name] for ti, yi in zip(t, y, strict=True)]
+    np.testing.assert_allclose(running, batch.params[name], rtol=1e-10, atol=0)
+    chunked = make_estimator(model, DT)
+    lo, out = 0, []
+    for size in [1, 7, 44, 3, 100, 257] * 100:
+        if lo >= len(t):
+            break
+        out.append(chunked.run(t[lo : lo + size], y[lo : lo + size]).params[name])
+        lo += size
+    np.testing.assert_allclose(np.concatenate(out), batch.params[name], rtol=1e-10, atol=0)
+    chunked.reset()
+    again = chunked.run(t, y)
+    np.testing.assert_array_equal(again.params[name], batch.params[name])
+
+
+def test_noise_free_data_keeps_the_minors_estimate():
+    rec = rollout("impulsive/BouncingBall-v0", 3.5, seed=0, options={"y0": 2.0}, dt=0.001)
+    gated = make_estimator("bouncing-ball", 0.001).run(rec.t, rec.y_true, every=500).final
+    plain = make_estimator("bouncing-ball", 0.001, switch_gate=False).run(
+        rec.t, rec.y_true, every=500
+    )
+    assert not gated.gated
+    assert gated.params == plain.final.params
+
+
+@pytest.mark.parametrize("value", [0, -1.0, math.inf, math.nan, "3"])
+def test_bad_gate_values_are_refused(value):
+    with pytest.raises(ValueError, match=re.escape(f"actual value: {value!r}")):
+        make_estimator("thermostat", DT, switch_gate=value)
+    assert (
+        make_estimator("thermostat", DT, switch_gate=None).switch_gate is None
+    )  # None: off, as False
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [({"threshold": 0.0}, "threshold must be"), ({"spread": 1.5}, "spread must be in")],
+)
+def test_bad_gate_arguments(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        SwitchGate(2, 6, 40, np.eye(2), **kwargs)
