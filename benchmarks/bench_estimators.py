@@ -4,8 +4,11 @@ For each plant: noise-free data from the exact simulator, then 20 noise seeds at
 seed paper's noise levels; prints the median and 90th-percentile relative error of the
 final estimate, the median time after which the running estimate stays within 2 % of
 the truth, the batch throughput (one core, running estimate off), the online cost per
-sample and its ratio when the window is 10x longer. The noise-free column is the error
-at the benchmark's own sample period. The last rows are model-mismatch data: the same
+sample and its ratio when the window is 10x longer; the ``minors`` columns give the
+median error, the throughput and the online cost of the estimator without its switch
+gate (``switch_gate=False``, the seed's minors alone), measured in the same run. The
+noise-free column is the error at the benchmark's own sample period. The last rows are
+model-mismatch data: the same
 records from the pymunk backends (soft contacts, impacts known to a physics substep),
 noise off, with the stage-1 error, the two-stage (refined) error of
 :func:`~impulsive_gym.estimators.identify` and the time to 2 %.
@@ -109,25 +112,30 @@ DWELL = {"thermostat": 1.0, "bouncing-ball": 0.9, "rocking-block": 0.8, "frictio
 
 def online_cost(
     model: str, dt: float, dwell: float, y: np.ndarray, u: np.ndarray, blocks: int = 10
-) -> dict[int, float]:
-    """Online cost per sample [us] with the preset window and with one 10x longer.
+) -> dict[tuple[bool, int], float]:
+    """Online cost per sample [us], ``{(gate, window multiple): us}``.
 
-    Steady state: blocks of 400 samples after the modulating steps have risen and the
-    filters have left the rise (the estimator then filters its smaller basis); the cost
-    per sample does not depend on the values. The two estimators take turns block by
-    block, so both see the same machine; the fastest block of each is its cost (the
+    The preset (with its switch gate) with its window and with one 10x longer, and the
+    minors alone (``switch_gate=False``). Steady state: blocks of 400 samples after the
+    modulating steps have risen, the filters have left the rise (the estimator then
+    filters its smaller basis) and eight supports have passed (the gate's noise
+    estimate has formed). On the noise-free record the gate runs but never becomes
+    ready, the dearer path: a ready gate's estimate replaces the minors' quartic (the
+    measured noisy records cost 0-3 us a sample less). The estimators take turns block
+    by block, so all see the same machine; the fastest block of each is its cost (the
     others carry the machine's noise).
     """
     streams = {}
-    for mult in (1, 10):
-        est = make_estimator(model, dt, dwell=dwell * mult)
-        warm = est.core.n_switch
+    for key in ((True, 1), (True, 10), (False, 1)):
+        gate, mult = key
+        est = make_estimator(model, dt, dwell=dwell * mult, switch_gate=gate)
+        warm = max(est.core.n_switch, 8 * math.ceil(est.config.support / dt))
         n_on = warm + blocks * 400
         y_on, u_on = np.resize(y, n_on), np.resize(u, n_on)
         uses_input = est.model.uses_input
         for k in range(warm):
             est.update(k * dt, y_on[k], u_on[k] if uses_input else None)
-        streams[mult] = (est, warm, y_on, u_on if uses_input else [None] * n_on, [])
+        streams[key] = (est, warm, y_on, u_on if uses_input else [None] * n_on, [])
     for b in range(blocks):
         for est, warm, y_on, u_on, times in streams.values():
             lo = warm + 400 * b
@@ -135,7 +143,7 @@ def online_cost(
             for k in range(lo, lo + 400):
                 est.update(k * dt, y_on[k], u_on[k])
             times.append((time.perf_counter() - start) / 400)
-    return {mult: 1e6 * min(s[-1]) for mult, s in streams.items()}
+    return {key: 1e6 * min(s[-1]) for key, s in streams.items()}
 
 
 def main() -> None:
@@ -145,34 +153,42 @@ def main() -> None:
     args = parser.parse_args()
     print(
         f"{'plant':18s} {'dwell [s]':>9s} {'noise':>14s} {'noise-free':>11s} "
-        f"{'median':>8s} {'p90':>8s} "
-        f"{'t->2% [s]':>10s} {'batch [samples/s]':>18s} {'online [us]':>12s} "
-        f"{'10x window':>10s}"
+        f"{'median':>8s} {'p90':>8s} {'minors':>8s} "
+        f"{'t->2% [s]':>10s} {'batch [samples/s]':>18s} {'minors':>8s} {'online [us]':>12s} "
+        f"{'minors':>7s} {'10x window':>10s}"
     )
     for model, (_, name, truth, dt, _, kind, level, _, _) in CASES.items():
         t, y, u = simulate(model)
         dwell = DWELL[model]
         clean = make_estimator(model, dt, dwell=dwell).run(t, y, u).final.params[name] / truth - 1
-        errors, times = [], []
+        errors, times, minors = [], [], []
         for seed in range(args.seeds):
             t, y, u = simulate(model, seed)
             noise = relative_noise(np.random.default_rng(seed), y, level, kind)
             r = make_estimator(model, dt, dwell=dwell).run(t, y + noise, u, every=5)
             errors.append(abs(r.final.params[name] / truth - 1))
             times.append(time_to_2pct(t, r.params[name], truth))
+            plain = make_estimator(model, dt, dwell=dwell, switch_gate=False)
+            minors.append(
+                abs(plain.run(t, y + noise, u, every=len(t)).final.params[name] / truth - 1)
+            )
         reps = max(1, int(2e6 // len(t)))
         tt = np.arange(len(t) * reps) * dt
         yy, uu = np.tile(y, reps), np.tile(u, reps)
-        est = make_estimator(model, dt, dwell=dwell)
-        start = time.perf_counter()
-        est.run(tt, yy, uu, every=len(tt), diagnostics=False)
-        rate = len(tt) / (time.perf_counter() - start)
+        rate = {}
+        for gate in (True, False):  # one after the other, on the same machine
+            est = make_estimator(model, dt, dwell=dwell, switch_gate=gate)
+            start = time.perf_counter()
+            est.run(tt, yy, uu, every=len(tt), diagnostics=False)
+            rate[gate] = len(tt) / (time.perf_counter() - start)
         online_us = online_cost(model, dt, dwell, y, u)
         label = f"{kind} {100 * level:g}%"
         print(
             f"{model:18s} {dwell:9g} {label:>14s} {clean:11.2e} {100 * np.median(errors):7.2f}% "
-            f"{100 * np.percentile(errors, 90):7.2f}% {np.median(times):10.2f} {rate:18.3g} "
-            f"{online_us[1]:12.0f} {online_us[10] / online_us[1]:10.2f}"
+            f"{100 * np.percentile(errors, 90):7.2f}% {100 * np.median(minors):7.2f}% "
+            f"{np.median(times):10.2f} {rate[True]:18.3g} {rate[False]:8.3g} "
+            f"{online_us[True, 1]:12.0f} {online_us[False, 1]:7.0f} "
+            f"{online_us[True, 10] / online_us[True, 1]:10.2f}"
         )
     print()
     print("model-mismatch data: the same records from backend='pymunk', noise off")
