@@ -3,7 +3,8 @@
 For each plant: noise-free data from the exact simulator, then 20 noise seeds at the
 seed paper's noise levels; prints the median and 90th-percentile relative error of the
 final estimate, the median time after which the running estimate stays within 2 % of
-the truth, the batch throughput (one core, running estimate off), the online cost per
+the truth, the batch throughput (one core, running estimate off; the fastest of three
+runs), the online cost per
 sample and its ratio when the window is 10x longer; the ``minors`` columns give the
 median error, the throughput and the online cost of the estimator without its switch
 gate (``switch_gate=False``, the seed's minors alone), measured in the same run. The
@@ -117,9 +118,9 @@ def online_cost(
 
     The preset (with its switch gate) with its window and with one 10x longer, and the
     minors alone (``switch_gate=False``). Steady state: blocks of 400 samples after the
-    modulating steps have risen, the filters have left the rise (the estimator then
-    filters its smaller basis) and eight supports have passed (the gate's noise
-    estimate has formed). On the noise-free record the gate runs but never becomes
+    modulating steps have risen and the filters have left the rise (the estimator then
+    filters its smaller basis; the gate's noise estimate has formed a support before).
+    On the noise-free record the gate runs but never becomes
     ready, the dearer path: a ready gate's estimate replaces the minors' quartic (the
     measured noisy records cost 0-3 us a sample less). The estimators take turns block
     by block, so all see the same machine; the fastest block of each is its cost (the
@@ -129,7 +130,7 @@ def online_cost(
     for key in ((True, 1), (True, 10), (False, 1)):
         gate, mult = key
         est = make_estimator(model, dt, dwell=dwell * mult, switch_gate=gate)
-        warm = max(est.core.n_switch, 8 * math.ceil(est.config.support / dt))
+        warm = est.core.n_switch
         n_on = warm + blocks * 400
         y_on, u_on = np.resize(y, n_on), np.resize(u, n_on)
         uses_input = est.model.uses_input
@@ -175,12 +176,13 @@ def main() -> None:
         reps = max(1, int(2e6 // len(t)))
         tt = np.arange(len(t) * reps) * dt
         yy, uu = np.tile(y, reps), np.tile(u, reps)
-        rate = {}
-        for gate in (True, False):  # one after the other, on the same machine
-            est = make_estimator(model, dt, dwell=dwell, switch_gate=gate)
-            start = time.perf_counter()
-            est.run(tt, yy, uu, every=len(tt), diagnostics=False)
-            rate[gate] = len(tt) / (time.perf_counter() - start)
+        rate = {True: 0.0, False: 0.0}
+        for _ in range(3):  # taking turns on the same machine; the fastest run of each
+            for gate in rate:
+                est = make_estimator(model, dt, dwell=dwell, switch_gate=gate)
+                start = time.perf_counter()
+                est.run(tt, yy, uu, every=len(tt), diagnostics=False)
+                rate[gate] = max(rate[gate], len(tt) / (time.perf_counter() - start))
         online_us = online_cost(model, dt, dwell, y, u)
         label = f"{kind} {100 * level:g}%"
         print(

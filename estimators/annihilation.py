@@ -38,7 +38,9 @@ the exact minimiser of the quartic (a cubic's real roots). Several: the linear l
 squares in the redundant vector, then Gauss-Newton on the quartic. The pointwise
 generalized eigenvalues of the square pencil (eq. 26; rows ``e = 0``), chosen by the
 smallest singular value of the rectangular one (rows ``e = 0, 1``; end of Sec. 4.4),
-and ``zeta``, ``gamma`` are kept as diagnostics.
+and ``zeta``, ``gamma`` are kept as diagnostics. With a :class:`~.gate.SwitchGate`
+(``switch_gate``), the entrywise equations ``P(theta, t) = 0`` of the windows it finds
+switch-free replace the minors' estimate once it has a support of them.
 
 Shapes: a chunk of ``n`` samples gives ``Q`` of shape ``(P + 1, R, J, n)`` and ``G`` of
 shape ``(M, M)`` with ``M = (P + 1)(P + 2) / 2`` monomials. Times are ``t_n = t_0 + n dt``

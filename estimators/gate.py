@@ -15,25 +15,31 @@ matrices ``Q_p`` are data-free (the ball's ``g``: the filtered modulating functi
 these equations have no error in the variables either. The gate finds the windows
 without a switch from the data and accumulates their normal equations:
 
-1. ``sigma``, the noise std of ``y``, from the median absolute 4th difference of the
-   last :data:`NOISE_SUPPORTS` supports of samples (as
-   :func:`~.switching.estimate_noise_std`), refreshed every :data:`REFRESH` of a support
-   together with the ``theta`` that the test reads (the gate's own estimate once it has
-   :data:`MIN_ACCEPTED` supports of windows, the minors' before);
+1. every support (``S`` samples, at multiples of ``S``) the gate refreshes ``sigma``,
+   the noise std of ``y``: the median, over the last :data:`NOISE_SUPPORTS` supports,
+   of each support's median absolute 4th difference, over ``sqrt(70)`` times the
+   Gaussian 0.6745 (as :func:`~.switching.estimate_noise_std`; a switch spoils only the
+   few differences around it), and the ``theta`` that its test reads: the minors'
+   running estimate (not the gate's own, so that the batch path vectorises);
 2. the window at sample ``i`` is *flagged* when ``gamma^2 = ||P(theta, t_i)||_F^2``
-   (the square rows, eq. 25) exceeds ``(c sigma)^2 theta~^T N theta~``, ``N`` the noise
-   Gram matrix of the ``Q_p`` (per unit noise std, measured once at construction on a
-   fixed white-noise record) and ``c`` the threshold (3 by default);
-3. a switch's term spans the windows ``(t_k, t_k + S)`` (``S`` the support) and is small
-   at both ends, so a window counts as switch-free only when no window within
-   ``spread S`` of it (0.3 by default) is flagged: it is decided ``spread S`` later, so
-   the running estimate lags the data by that much.
+   (the square rows, eq. 25) exceeds ``(c sigma)^2 theta~^T N theta~``, ``N`` the
+   expected Gram matrix of the groups' noise part per unit noise variance (measured once
+   at construction on a fixed white-noise record, :data:`~.annihilation.NOISE_CALIBRATION`
+   supports) and ``c`` the threshold (3 by default);
+3. a switch's term spans the windows ``(t_k, t_k + S dt)`` and is small at both ends,
+   so a window counts as switch-free only when no window within ``spread S`` samples of
+   it (0.3 by default) is flagged: it is decided ``spread S`` samples later, so the
+   running estimate lags the data by that much.
 
 The accepted windows' Gram matrices of ``(Q_0, Q_1, ...)`` are summed in ``A`` and the
-estimate is the linear least squares ``A_{pq} theta_q = -A_{p0}`` (``p, q >= 1``). All
-of it is O(1) per sample (the median every :data:`REFRESH` support, over a bounded
-record). Measured on the ball at the seed's noise (50 Hz, 3 %, 20 seeds): median error
-1.9 % against 12.6 % for the minors alone; the known impact times (an oracle) give 1.4 %.
+estimate is the linear least squares ``A_{pq} theta_q = -A_{p0}`` (``p, q >= 1``), used
+once :data:`MIN_ACCEPTED` supports of windows are accepted. All of it is O(1) a sample
+(two medians each support, of ``S`` and of :data:`NOISE_SUPPORTS` values). Noise-free
+data gives ``sigma`` at the rounding level: every window is flagged and the minors'
+estimate stays. Measured at the seed's noise over 20 seeds
+(``benchmarks/bench_estimators.py``), median error of the ball 2.7 % against 12.6 % for
+the minors alone (the known impact times, an oracle, give 1.4 %), thermostat 1.8 %
+against 2.4 %.
 """
 
 from __future__ import annotations
@@ -60,9 +66,8 @@ class SwitchGate:
     """Online and batch accumulation of the entrywise equations of switch-free windows.
 
     :meth:`step` (one sample, plain floats) and :meth:`process` (a chunk, numpy) share
-    the state and give the same numbers. Every support (samples ``k S``) the gate
-    refreshes the noise std and the ``theta`` of its test, for which the caller passes
-    the minors' running estimate after the previous sample when :meth:`due`.
+    the state and give the same numbers. At each refresh (sample ``k S``, :meth:`due`)
+    the caller passes the minors' running estimate after the previous sample.
 
     Args:
         n_groups: ``P + 1`` (the known group ``Q_0`` and one per unknown).
@@ -275,8 +280,8 @@ class SwitchGate:
         ks = np.flatnonzero(idx % S == 0)
         nk = len(ks)
         fb = np.asarray(fallback(ks), dtype=np.float64).reshape(nk, n_p)
-        limit = np.full(n, self.limit)
-        theta = np.tile(np.array(self.theta, dtype=np.float64), (n, 1))
+        limit_of = np.array([self.limit])  # the values in force: before, then per refresh
+        theta_of = np.array([self.theta], dtype=np.float64)
         if nk:
             meds = np.full(nk, np.nan)  # the median closed at each refresh (NaN: none)
             block = self.block + seg(0, int(ks[0])).tolist()
@@ -310,16 +315,17 @@ class SwitchGate:
                     quad += t[:, p] * N[p][r] * t[:, r]
             lim = (self.threshold * sigma) ** 2 * quad
             self.sigma = float(sigma[-1])
-            which = np.searchsorted(ks, np.arange(n), side="right") - 1
-            after = which >= 0
-            limit[after] = lim[which[after]]
-            theta[after] = th[which[after]]
+            limit_of = np.r_[limit_of, lim]
+            theta_of = np.concatenate([theta_of, th])
             # the state after the chunk
             self.medians.extend(meds[closed].tolist())
             self.theta, self.limit = th[-1].tolist(), float(lim[-1])
             self.block = seg(int(ks[-1]), n).tolist()
         else:
             self.block = self.block + seg(0, n).tolist()
+        runs = np.diff(np.r_[0, ks, n])  # samples under each value
+        limit = np.repeat(limit_of, runs)
+        theta = np.repeat(theta_of, runs, axis=0)
         # flags, the latest flag at each sample, the decisions
         P = Q[0].copy()
         for p in range(n_p):

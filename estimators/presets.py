@@ -36,6 +36,10 @@ column pair and fills the zeros of the sine: measured, 1.3-1.7x lower errors tha
 columns). These were chosen by measurement at the seed's noise levels
 (``benchmarks/bench_estimators.py``): the
 seed's ``sin^p`` pairs and longer delays gave 2-5x larger errors.
+
+The thermostat, ball and block presets add the :class:`~.gate.SwitchGate` (the
+entrywise equations of the windows found switch-free, :data:`GATE`); the pendulum's
+minors alone are better in the median. ``switch_gate=False`` gives the seed's method.
 """
 
 from __future__ import annotations

@@ -124,6 +124,7 @@ def noisy_thermostat(n=3000, seed=0):
 def test_online_equals_batch_and_chunks_equal_one_call():
     t, y = noisy_thermostat(3000)
     batch = make_estimator("thermostat", 0.02).run(t, y)
+    assert batch.final.gated  # the switch gate's path
     online = make_estimator("thermostat", 0.02)
     running = np.array([online.update(ti, yi).params["a"] for ti, yi in zip(t, y, strict=True)])
     np.testing.assert_allclose(running, batch.params["a"], rtol=1e-10, atol=0)
@@ -185,6 +186,7 @@ def test_online_equals_batch_on_1e5_samples():
     y = y + rng.normal(0, 0.1, len(y))
     assert len(t) > 1e5
     batch = make_estimator("thermostat", 0.02).run(t, y)
+    assert batch.final.gated  # the switch gate's path
     online = make_estimator("thermostat", 0.02)
     running = np.array([online.update(ti, yi).params["a"] for ti, yi in zip(t, y, strict=True)])
     np.testing.assert_allclose(running, batch.params["a"], rtol=1e-10, atol=0)

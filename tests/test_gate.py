@@ -57,31 +57,39 @@ def test_noise_std_is_found_from_the_data():
     assert est.switch_gate.sigma == pytest.approx(true_std, rel=0.15)
 
 
-@pytest.mark.parametrize("model", ["bouncing-ball", "thermostat"])
+@pytest.mark.parametrize("model", ["bouncing-ball", "thermostat", "rocking-block"])
 def test_online_equals_batch_and_chunks_with_the_gate(model):
     rng = np.random.default_rng(7)
+    dt, u = DT, None
     if model == "bouncing-ball":
         t, y, _ = noisy_ball(2)
-    else:
+    elif model == "thermostat":
         t = np.arange(3000) * DT
         y = 2.5 + np.abs(((t / 1.7) % 2.0) - 1.0) + rng.normal(0, 0.02, len(t))
+    else:  # rocking for 6 s (the gate needs a support of windows without an impact)
+        dt = 0.005
+        rec = rollout("impulsive/RockingBlock-v0", 6.0, seed=0, options={"theta0": 0.2}, dt=dt)
+        t, u = rec.t, rec.u
+        y = rec.y_true + relative_noise(rng, rec.y_true, 0.03, "gaussian")
     y[[150, 151, 300]] = np.nan
-    batch = make_estimator(model, DT).run(t, y)
+    batch = make_estimator(model, dt).run(t, y, u)
     assert batch.final.gated
     name = next(iter(batch.params))
-    online = make_estimator(model, DT)
-    running = [online.update(ti, yi).params[name] for ti, yi in zip(t, y, strict=True)]
+    online = make_estimator(model, dt)
+    uu = [None] * len(t) if u is None else u
+    running = [online.update(*s).params[name] for s in zip(t, y, uu, strict=True)]
     np.testing.assert_allclose(running, batch.params[name], rtol=1e-10, atol=0)
-    chunked = make_estimator(model, DT)
+    chunked = make_estimator(model, dt)
     lo, out = 0, []
     for size in [1, 7, 44, 3, 100, 257] * 100:
         if lo >= len(t):
             break
-        out.append(chunked.run(t[lo : lo + size], y[lo : lo + size]).params[name])
+        part = None if u is None else u[lo : lo + size]
+        out.append(chunked.run(t[lo : lo + size], y[lo : lo + size], part).params[name])
         lo += size
     np.testing.assert_allclose(np.concatenate(out), batch.params[name], rtol=1e-10, atol=0)
     chunked.reset()
-    again = chunked.run(t, y)
+    again = chunked.run(t, y, u)
     np.testing.assert_array_equal(again.params[name], batch.params[name])
 
 
