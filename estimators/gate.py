@@ -25,7 +25,9 @@ without a switch from the data and accumulates their normal equations:
    (the square rows, eq. 25) exceeds ``(c sigma)^2 theta~^T N theta~``, ``N`` the
    expected Gram matrix of the groups' noise part per unit noise variance (measured once
    at construction on a fixed white-noise record, :data:`~.annihilation.NOISE_CALIBRATION`
-   supports) and ``c`` the threshold (3 by default);
+   supports; a term nonlinear in ``y``, the block's ``f``, saturates there, but the
+   second-derivative filter of ``y`` dominates: 0.017 against < 1e-6 for the block) and
+   ``c`` the threshold (3 by default);
 3. a switch's term spans the windows ``(t_k, t_k + S dt)`` and is small at both ends,
    so a window counts as switch-free only when no window within ``spread S`` samples of
    it (0.3 by default) is flagged: it is decided ``spread S`` samples later, so the
