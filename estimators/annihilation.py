@@ -465,6 +465,10 @@ class AnnihilationCore:
         self.n += n
         return Q, Gu
 
+    def accumulator(self) -> np.ndarray:
+        """A copy of ``G`` now, whichever path (:meth:`step` or :meth:`process`) holds it."""
+        return np.array(self._G_list) if self._G_list is not None else self.G.copy()
+
     def expand(self, Gu: np.ndarray) -> np.ndarray:
         """Full symmetric accumulators ``(k, M, M)`` from upper triangles ``(k, M(M+1)/2)``."""
         m = len(self.monomials)
@@ -997,13 +1001,11 @@ class AnnihilationEstimator:
 
     def _minors_theta(self) -> list[float]:
         """The minors' running estimate after the latest sample (the gate's fallback)."""
-        core = self.core
-        G = core._G_list if core._G_list is not None else core.G.tolist()
+        G = self.core.accumulator()
         if len(self.unknowns) == 1:
-            return [_quartic_argmin_scalar(G)]
-        return solve_accumulator(np.array(G)[None], core.monomials, len(self.unknowns))[0][
-            0
-        ].tolist()
+            return [_quartic_argmin_scalar(G.tolist())]
+        theta = solve_accumulator(G[None], self.core.monomials, len(self.unknowns))[0]
+        return theta[0].tolist()
 
     @property
     def n_samples(self) -> int:
@@ -1062,13 +1064,14 @@ class AnnihilationEstimator:
         return dict(self._reported(name, theta[:, i]) for i, name in enumerate(self.unknowns))
 
     def _estimate(self, G: np.ndarray, Q_last: np.ndarray) -> Estimate:
-        theta, f, normal = solve_accumulator(G[None], self.core.monomials, len(self.unknowns))
-        th = theta[0]
-        se = standard_errors(normal, f, np.array([float(self._n_eq())]))[0].tolist()
         gated = self._gated()
-        if gated:
+        if gated:  # the gate's estimate: the minors' solve is not needed
             th, se = self.switch_gate.solve()
             th = np.array(th)
+        else:
+            theta, f, normal = solve_accumulator(G[None], self.core.monomials, len(self.unknowns))
+            th = theta[0]
+            se = standard_errors(normal, f, np.array([float(self._n_eq())]))[0].tolist()
         gamma, zeta = self._gamma_zeta(
             Q_last, np.nan_to_num(th)[None, :].repeat(Q_last.shape[-1], 0)
         )
@@ -1100,7 +1103,7 @@ class AnnihilationEstimator:
         gate = self.switch_gate
         gated = gate is not None and gate.n_accepted >= gate.min_accepted  # gate.ready
         if gated:  # the gate's estimate: the minors' quartic is not needed
-            (a,), (se,) = self.switch_gate.solve()
+            (a,), (se,) = gate.solve()
             a0 = a if a == a else 0.0
         else:
             a, se = _quartic_argmin_scalar(G), None
@@ -1220,8 +1223,7 @@ class AnnihilationEstimator:
         start0 = self.core.n
         for lo in range(0, n, CHUNK):
             hi = min(lo + CHUNK, n)
-            G_before = np.array(self.core._G_list) if self.core._G_list is not None else None
-            G_before = self.core.G.copy() if G_before is None else G_before
+            G_before = self.core.accumulator()
             Q, Gu = self.core.process(t[lo:hi], y[lo:hi], u[lo:hi], all_rows=diagnostics)
             gidx = start0 + lo + np.arange(hi - lo)
             pick = np.flatnonzero(gidx % every == 0)
