@@ -40,7 +40,7 @@ generalized eigenvalues of the square pencil (eq. 26; rows ``e = 0``), chosen by
 smallest singular value of the rectangular one (rows ``e = 0, 1``; end of Sec. 4.4),
 and ``zeta``, ``gamma`` are kept as diagnostics. With a :class:`~.gate.SwitchGate`
 (``switch_gate``), the entrywise equations ``P(theta, t) = 0`` of the windows it finds
-switch-free replace the minors' estimate once it has a support of them.
+switch-free replace the minors' estimate once it has half a support of them.
 
 Shapes: a chunk of ``n`` samples gives ``Q`` of shape ``(P + 1, R, J, n)`` and ``G`` of
 shape ``(M, M)`` with ``M = (P + 1)(P + 2) / 2`` monomials. Times are ``t_n = t_0 + n dt``
@@ -950,7 +950,7 @@ class AnnihilationEstimator:
             identifiable.
         switch_gate: Threshold (in noise standard deviations) of the :class:`~.gate.SwitchGate`,
             whose entrywise equations of the windows without a switch replace the
-            minors' estimate once it has accepted a support of windows; None: the
+            minors' estimate once it has accepted half a support of windows; None: the
             minors alone.
     """
 

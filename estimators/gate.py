@@ -35,7 +35,9 @@ without a switch from the data and accumulates their normal equations:
 
 The accepted windows' Gram matrices of ``(Q_0, Q_1, ...)`` are summed in ``A`` and the
 estimate is the linear least squares ``A_{pq} theta_q = -A_{p0}`` (``p, q >= 1``), used
-once :data:`MIN_ACCEPTED` supports of windows are accepted. All of it is O(1) a sample
+once :data:`MIN_ACCEPTED` supports of windows are accepted (half a support: a whole one
+left the 3 s block record at the minors' 3.2 %, half gives 2.4 %, the ball and the
+thermostat the same). All of it is O(1) a sample
 (two medians each support, of ``S`` and of :data:`NOISE_SUPPORTS` values). Noise-free
 data gives ``sigma`` at the rounding level: every window is flagged and the minors'
 estimate stays. Measured at the seed's noise over 20 seeds
@@ -52,7 +54,7 @@ import math
 import numpy as np
 
 NOISE_SUPPORTS = 16  # supports of samples behind the noise estimate
-MIN_ACCEPTED = 1.0  # supports of accepted windows before the gate's estimate is used
+MIN_ACCEPTED = 0.5  # supports of accepted windows before the gate's estimate is used
 MAD = 0.6744897501960817 * math.sqrt(70.0)  # median |4th difference| / sigma, Gaussian
 FAR = -(1 << 62)  # the index of "no flagged window yet"
 
