@@ -124,19 +124,12 @@ def _identify(name, t, y, u, dwell, stage, with_input, threshold, alpha, g, know
     y = np.asarray(y, dtype=np.float64).reshape(-1)
     dt = (t[-1] - t[0]) / (len(t) - 1)
     dwell = DEFAULT_DWELL[name] if dwell is None else float(dwell)
-    model = model_description(name, with_input=with_input, alpha=alpha, g=g)
+    model_kw = {"with_input": with_input, "alpha": alpha, "g": g}
+    model = model_description(name, **model_kw)
     if u is None:
         u = np.zeros_like(y)
-    est = make_estimator(  # stage 1 of the two-stage method: the minors alone
-        name,
-        dt,
-        dwell=dwell,
-        with_input=with_input,
-        alpha=alpha,
-        g=g,
-        known=known,
-        switch_gate=False,
-    )
+    # stage 1 of the two-stage method: the minors alone (a gated one refines the same)
+    est = make_estimator(name, dt, dwell=dwell, known=known, switch_gate=False, **model_kw)
     stage1 = est.run(t - t[0], y, u if model.uses_input else None, diagnostics=False).final
     box["stage1"] = stage1
     coefs = model_values(stage1.params)
