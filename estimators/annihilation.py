@@ -1101,7 +1101,7 @@ class AnnihilationEstimator:
     def _estimate_scalar(self, G: list[list[float]], Q: list[float]) -> Estimate:
         """:meth:`_estimate` for one unknown, in plain floats (the online path)."""
         gate = self.switch_gate
-        gated = gate is not None and gate.n_accepted >= gate.min_accepted  # gate.ready
+        gated = gate is not None and gate.ready
         if gated:  # the gate's estimate: the minors' quartic is not needed
             (a,), (se,) = gate.solve()
             a0 = a if a == a else 0.0
@@ -1137,8 +1137,12 @@ class AnnihilationEstimator:
                 se = math.inf
         return self._finish([a], [se], gamma, zeta, gated)
 
-    def _gate_chunk(self, Q, y, Gu, G_before, pick, theta) -> None:
-        """Run the gate over a chunk; its estimate replaces ``theta[pick]`` where ready."""
+    def _gate_chunk(self, Q, y, Gu, G_before, pick, theta) -> np.ndarray:
+        """Run the gate over a chunk; its estimate fills ``theta[pick]`` where it is ready.
+
+        Returns:
+            The samples of ``pick`` where it is not, left to the minors.
+        """
         core, n_p = self.core, len(self.unknowns)
 
         def fallback(ks: np.ndarray) -> np.ndarray:
@@ -1150,9 +1154,10 @@ class AnnihilationEstimator:
         E = core.n_square * core.n_cols
         Qsq = Q[:, : core.n_square].reshape(core.n_groups, E, Q.shape[-1])
         acc, count = self.switch_gate.process(Qsq, y, fallback)
-        ready = pick[count[pick] >= self.switch_gate.min_accepted]
-        if len(ready):
-            theta[ready] = self.switch_gate.solve_stack(acc[ready])
+        ready = count[pick] >= self.switch_gate.min_accepted
+        if ready.any():
+            theta[pick[ready]] = self.switch_gate.solve_stack(acc[pick[ready]])
+        return pick[~ready]
 
     def _gamma_zeta(self, Q: np.ndarray, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         Q = Q[:, : self.core.n_square]
@@ -1173,9 +1178,7 @@ class AnnihilationEstimator:
         if self._off_grid(float(t), expected):
             raise self._grid_error(self.core.n, t, expected)
         gate = self.switch_gate
-        fallback = None
-        if gate is not None and gate.n % gate.support == 0:  # gate.due(), inlined
-            fallback = self._minors_theta()
+        fallback = self._minors_theta() if gate is not None and gate.due() else None
         Q, G = self.core.step(expected, float(y), 0.0 if u is None else float(u))
         if gate is not None:
             gate.step(Q, float(y), fallback)
@@ -1227,12 +1230,12 @@ class AnnihilationEstimator:
             Q, Gu = self.core.process(t[lo:hi], y[lo:hi], u[lo:hi], all_rows=diagnostics)
             gidx = start0 + lo + np.arange(hi - lo)
             pick = np.flatnonzero(gidx % every == 0)
+            if self.switch_gate is not None:  # the minors solve where the gate is not ready
+                pick = self._gate_chunk(Q, y[lo:hi], Gu, G_before, pick, theta_all[lo:hi])
             if len(pick):
                 G = self.core.expand(Gu[pick])
                 theta, _, _ = solve_accumulator(G, self.core.monomials, n_p)
                 theta_all[lo + pick] = theta
-            if self.switch_gate is not None:
-                self._gate_chunk(Q, y[lo:hi], Gu, G_before, pick, theta_all[lo:hi])
             if point is not None and diagnostics:
                 point[lo:hi] = pointwise_eigenvalues(Q)
             # hold the last computed estimate between strided samples
