@@ -22,8 +22,6 @@ import numpy as np
 from .annihilation import Estimate
 from .presets import (
     DEFAULT_DWELL,
-    DESIGN,
-    design,
     make_estimator,
     model_description,
     model_values,
@@ -135,7 +133,7 @@ def _identify(name, t, y, u, dwell, stage, with_input, threshold, alpha, g, know
     coefs = model_values(stage1.params)
     held = model_values(known or {})
     coefs.update(held)
-    filt = design(model.order, dt, dwell, *DESIGN[name]).filt
+    filt = est.config.filt  # the preset's design for this dt and dwell
     ok = np.isfinite(y)
     # Detection filters every sample: bridge any gaps (the fit leaves them out).
     y_det = y if ok.all() else np.interp(np.arange(len(y)), np.flatnonzero(ok), y[ok])
