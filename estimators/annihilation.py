@@ -707,9 +707,9 @@ def solve_accumulator(
     scale = np.abs(G).max(axis=(1, 2))
     ok = np.isfinite(scale) & (scale > 0)
     if n_unknowns == 1 and ok.any():
-        g = G[ok] / scale[ok, None, None]
-        # the per-sample path's formulas (Cardano / trigonometric roots of f'/4, Newton)
-        upper = g[:, np.array([0, 0, 0, 1, 1, 2]), np.array([0, 1, 2, 1, 2, 2])].T
+        # the per-sample path's formulas (Cardano / trigonometric roots of f'/4, Newton);
+        # quartic_argmin scales the upper triangle by its own largest entry
+        upper = G[ok][:, np.array([0, 0, 0, 1, 1, 2]), np.array([0, 1, 2, 1, 2, 2])].T
         with np.errstate(invalid="ignore", divide="ignore"):  # NaN where G is empty
             theta[ok, 0] = quartic_argmin(upper)
     elif ok.any():
@@ -880,9 +880,8 @@ def _newton(x: np.ndarray, c2: np.ndarray, c1: np.ndarray, c0: np.ndarray) -> np
         step *= x
         step += c0
         step /= d
-        if np.count_nonzero(d) < len(
-            d
-        ):  # d == 0: the scalar loop's break, the root stays (d stays 0)
+        # d == 0: the scalar loop's break, the root stays (d stays 0)
+        if np.count_nonzero(d) < len(d):
             step[d == 0] = 0.0
         x = x - step
     return x

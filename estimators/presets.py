@@ -73,9 +73,9 @@ MODELS = ("thermostat", "bouncing-ball", "rocking-block", "friction-pendulum")
 # Measured at the seed's noise over 20 seeds (benchmarks/bench_estimators.py), median
 # (p90) error without and with the gate: thermostat 2.4 (11) % and 1.8 (4.1) %, ball
 # 12.6 (21) % and 2.7 (5.8) %, block 3.2 (6.6) % and 2.4 (6.6) % on the 3 s record
-# (2.4 % and 0.7 % over 6 s). The pendulum's
-# minors are better in the median, 0.75 % against 0.81 % (p90 3.3 % against 1.1 %),
-# and cost 2-4 us a sample less: its gate is off (``switch_gate=3.0`` turns it on).
+# (2.4 % and 0.7 % over 6 s). The pendulum's minors are better in the median, 0.75 %
+# against 0.81 % (p90 3.3 % against 1.1 %), and cost 2-4 us a sample less: its gate is
+# off (``switch_gate=3.0`` turns it on).
 GATE = {"thermostat": 3.0, "bouncing-ball": 3.0, "rocking-block": 3.0}
 
 # Default lower bounds on the dwell time [s] for the envs' default parameters.
