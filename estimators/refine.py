@@ -11,8 +11,12 @@ segment).
 The nuisances are initialised segment by segment (each segment starts from where the
 previous one ended; Gauss-Newton steps on its one nuisance), then everything is fitted
 jointly by trust-region least squares (:func:`scipy.optimize.least_squares`, analytic
-Jacobian). Several starts for ``theta`` (the stage-1 estimate and values around it) each
-get a few iterations; the one with the smallest residual is fitted to convergence.
+Jacobian) on the orthogonally reduced residual and Jacobian of :func:`~.segments.reduced`:
+a few rows per segment with the Gauss-Newton model, residual norm and ``J^T J`` of the
+whole record's, so that an iteration costs one pass over the samples and no
+``samples x parameters`` matrix is formed. Several starts for ``theta`` (the stage-1
+estimate and values around it) each get a few iterations; the one with the smallest
+residual is fitted to convergence.
 
 Baselines: :func:`oracle_fit` is the same fit told the true instants (held fixed);
 :func:`naive_fit` ignores the impulses (one smooth segment); :func:`crlb` is the
@@ -30,7 +34,7 @@ from collections.abc import Sequence
 import numpy as np
 from scipy.optimize import least_squares
 
-from .segments import SegmentModel, pack, simulate
+from .segments import SegmentModel, pack, reduced, simulate
 
 
 class RefineError(ValueError):
@@ -199,18 +203,12 @@ def _initial_nuisance(model, theta, y, u, taus, signs, dt):
     return x0, etas
 
 
-# The Jacobian is integrated on a grid of about this step [s] and interpolated to the
-# samples: the columns are smooth between switches, so at 1 kHz this costs ~1e-5 of
-# their size, which moves no fixed point (noise-free data still fit to the last digits:
-# the residual, computed on every sample, vanishes there).
-JACOBIAN_STEP = 0.005
 PROBE_ITERATIONS = 4  # iterations each start gets before the best one is pursued
 
 
 def jacobian(model, theta, x0, eta, taus, signs, dt, u, n, *, t_start=0.0, time_columns=False):
-    """``d y / d p`` at the ``n`` samples (see :data:`JACOBIAN_STEP`)."""
-    stride = max(1, int(JACOBIAN_STEP / dt + 1e-9))
-    tr = simulate(
+    """``d y / d p`` at the ``n`` samples (dense: for the short fits of the start values)."""
+    return simulate(
         model,
         theta,
         x0,
@@ -223,12 +221,7 @@ def jacobian(model, theta, x0, eta, taus, signs, dt, u, n, *, t_start=0.0, time_
         jac=True,
         t_start=t_start,
         time_columns=time_columns,
-        stride=stride,
-    )
-    if stride == 1:
-        return tr.jac
-    fine = np.arange(n)
-    return np.stack([np.interp(fine, tr.index, col) for col in tr.jac.T], axis=1)
+    ).jac
 
 
 def _split(p, nth, ns, n_k, free_times, taus):
@@ -247,8 +240,6 @@ def _fit_once(
     """Joint fit from one start (``fixed``: a flag per unknown); ``(p, rss, jac, free)``."""
     nth, ns, n_k = len(theta0), model.n_state, len(taus0)
     n = len(y)
-    ok = np.isfinite(y)
-    n_ok = int(ok.sum())
     p0 = pack(theta0, x0, eta0, taus0 if free_times else ())
     free = np.ones(len(p0), bool)
     free[:nth] = ~np.asarray(fixed, bool)
@@ -258,18 +249,28 @@ def _fit_once(
         p[free] = q
         return p
 
-    def args(q):
-        return (model, *_split(full(q), nth, ns, n_k, free_times, taus0), signs, dt, u, n)
+    last: dict = {}  # scipy asks for the Jacobian at the point it just evaluated
+
+    def evaluate(q):
+        key = q.tobytes()
+        if key not in last:
+            last.clear()
+            parts = _split(full(q), nth, ns, n_k, free_times, taus0)
+            with np.errstate(all="ignore"):
+                red = reduced(model, *parts, signs, dt, u, y, time_columns=free_times)
+            finite = np.all(np.isfinite(red.residual)) and np.all(np.isfinite(red.jac))
+            last[key] = red if finite else None  # None: a trial step that blew the state up
+        return last[key]
+
+    n_rows = model.n_basis * (n_k + 1) + 1
 
     def fun(q):
-        try:
-            r = (simulate(*args(q)).y - y)[ok]
-        except (ValueError, OverflowError):  # a trial step that blew the state up
-            return np.full(n_ok, np.inf)
-        return r if np.all(np.isfinite(r)) else np.full(n_ok, np.inf)
+        red = evaluate(q)
+        return np.full(n_rows, np.inf) if red is None else red.residual
 
     def jac(q):
-        return jacobian(*args(q), time_columns=free_times)[ok][:, free]
+        red = evaluate(q)
+        return np.full((n_rows, len(q)), np.nan) if red is None else red.jac[:, free]
 
     lo = np.full(len(p0), -np.inf)
     hi = np.full(len(p0), np.inf)
@@ -515,18 +516,8 @@ def _crlb_covariance(model, t, y_clean, u, switch_times, theta, noise_std, free_
     t_arr, y_arr, u_arr, dt = _check_record(t, y_clean, u, model)
     th = [fit.theta[name] for name in model.theta] if isinstance(theta, dict) else list(theta)
     taus = fit.switch_times - t_arr[0]
-    tr = simulate(
-        model,
-        th,
-        fit.x0,
-        fit.eta,
-        taus,
-        fit.signs,
-        dt,
-        u_arr,
-        len(y_arr),
-        jac=True,
-        time_columns=free_times,
-    )
-    info = tr.jac.T @ tr.jac / noise_std**2
+    J = reduced(
+        model, th, fit.x0, fit.eta, taus, fit.signs, dt, u_arr, y_arr, time_columns=free_times
+    ).jac
+    info = J.T @ J / noise_std**2
     return np.linalg.pinv(info)

@@ -7,12 +7,13 @@ Between two switches each plant is a smooth second-order ODE,
     y'' = a(y, y', u; \theta, s_k) + F_k ,
 
 and at a switch instant ``tau_k`` either the velocity jumps (``y'(tau_k^+) =
-y'(tau_k^-) + sigma_k``: thermostat, ball, block, the impulses of class (8) in ``y''``)
-or the level ``F`` jumps (the pendulum's Coulomb force: the impulses of eq. (37) in
-``y'''``). ``s_k`` is a per-segment sign (the block's ``sgn theta``). Given the
-unknowns ``theta``, the initial state ``(y_0, y'_0[, F_0])`` and one nuisance per switch
-(``sigma_k`` or ``F_k``), the output on the sample grid follows by integration; the
-input is held over each sample period (zero-order hold, as the envs apply it).
+y'(tau_k^-) + sigma_k``: thermostat, ball, block, the impulses of class (8) in ``y''``,
+seed eq. 31-32) or the level ``F`` jumps (the pendulum's Coulomb force of eq. 36: the
+impulses of eq. 37 in ``y'''``). ``s_k`` is a per-segment sign (the block's
+``sgn theta``). Given the unknowns ``theta``, the initial state ``(y_0, y'_0[, F_0])`` and
+one nuisance per switch (``sigma_k`` or ``F_k``), the output on the sample grid follows by
+integration; the input is held over each sample period (zero-order hold, as the envs
+apply it).
 
 Integration: classical Runge-Kutta on the sample grid, the step split at each switch
 instant inside it (the local error is ``O((omega dt)^5)``: 1e-14 relative at 1 kHz for
@@ -27,20 +28,255 @@ matrix ``Phi(t, tau_k)`` of each segment for the nuisances and the instants:
     \frac{\partial x(t)}{\partial \tau_k} = \Phi(t, \tau_k)
         \left(f(\tau_k^-) - f(\tau_k^+)\right), \qquad t > \tau_k,
 
-with ``f = (y', y'')`` the vector field on each side. This is what the stage-2 fit,
-the oracle, the naive fit and the Cramér-Rao bound of :mod:`.refine` share.
+with ``f = (y', y'')`` the vector field on each side. On segment ``k`` every column of
+the Jacobian is therefore a combination of a few *basis* functions of that segment (the
+``theta`` sensitivities, the two columns of ``Phi(t, tau_k)`` and, for a level model,
+``d x / d F_k``): ``J_k = B_k M_k`` with ``B_k`` of ``2 + n_theta (+1)`` columns and a
+coefficient map ``M_k`` (:func:`coefficient_maps`). :func:`reduced` uses this to hand the
+stage-2 fit an orthogonally reduced residual and Jacobian of a few rows per segment (the
+same Gauss-Newton model as the full ``n``-row problem), so that its cost per iteration is
+linear in the samples and independent of the number of switches, and no ``n x n_params``
+matrix is ever formed. This is what the stage-2 fit, the oracle, the naive fit and the
+Cramér-Rao bound of :mod:`.refine` share.
+
+The per-sample arithmetic is one set of numba kernels: :func:`acc` (every plant's
+right-hand side, dispatched on an integer model code), :func:`integrate` (the
+trajectory with its variational columns) and :func:`segment_grams` (the per-segment
+Gram matrices of the basis and its products with the residual).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 
 import numpy as np
+from numba import njit
 
-# acc(y, v, u, theta, sign) -> (a, da/dy, da/dv, (da/dtheta_j, ...)), all floats.
-AccFunction = Callable[[float, float, float, Sequence[float], float], tuple]
+# Model codes of the kernels' right-hand side.
+THERMOSTAT, BALL, BALL_FORCED, PENDULUM, BLOCK = 0, 1, 2, 3, 4
+
+
+@njit(cache=True)
+def acc(code, y, v, u, th, s, alpha, g):
+    """Every plant's right-hand side ``a(y, y', u; theta, s)`` and its partial derivatives.
+
+    Thermostat ``-a y'`` (eq. 8 with ``g_1 = y'``); ball ``-g`` (``-g + m_inv u`` with a
+    force input; eq. 30); Housner's rocking block ``-p2 [sin(alpha s - y) + (u/g)
+    cos(alpha s - y)]``; the friction pendulum's ``-a0 sin y + u`` (eq. 36, its friction
+    level ``F`` added by the caller).
+
+    Args:
+        code: Model code (:data:`THERMOSTAT`, :data:`BALL`, :data:`BALL_FORCED`,
+            :data:`PENDULUM`, :data:`BLOCK`).
+        y: Output.
+        v: Its derivative.
+        u: Input (held value).
+        th: Unknowns, float64 array in the model's order.
+        s: Segment sign (the block's ``sgn theta``).
+        alpha: The block's slenderness angle [rad] (read by the block only).
+        g: Gravity [m/s^2] (read by the block only).
+
+    Returns:
+        ``(a, da/dy, da/dv, da/dtheta_0, da/dtheta_1)`` (0 for an absent unknown).
+    """
+    if code == THERMOSTAT:
+        return -th[0] * v, 0.0, -th[0], -v, 0.0
+    if code == BALL:
+        return -th[0], 0.0, 0.0, -1.0, 0.0
+    if code == BALL_FORCED:
+        return -th[0] + th[1] * u, 0.0, 0.0, -1.0, u
+    if code == PENDULUM:
+        sn = math.sin(y)
+        return -th[0] * sn + u, -th[0] * math.cos(y), 0.0, -sn, 0.0
+    ph = alpha * s - y  # BLOCK
+    sn, cs = math.sin(ph), math.cos(ph)
+    r = u / g
+    f = sn + r * cs
+    return -th[0] * f, -th[0] * (-cs + r * sn), 0.0, -f, 0.0
+
+
+@njit(cache=True)
+def _column_rates(cols, ay, av, d0, d1, nth, level, out):
+    """The variational equations ``d/dt (dy, dv) = (dv, a_y dy + a_v dv + forcing)``."""
+    for j in range(cols.shape[0]):
+        out[j, 0] = cols[j, 1]
+        out[j, 1] = ay * cols[j, 0] + av * cols[j, 1]
+    out[2, 1] += d0
+    if nth > 1:
+        out[3, 1] += d1
+    if level:
+        out[2 + nth, 1] += 1.0
+
+
+@njit(cache=True)
+def _rk4(code, th, alpha, g, nth, level, y, v, F, s, ui, h, jac, cols, k, tmp):
+    """One classical Runge-Kutta step of the state and (with ``jac``) its columns.
+
+    ``cols`` (updated in place): the variational columns ``(dy, dv)``: ``Phi``'s two,
+    one per unknown, and ``d / d F`` for a level model. ``k`` (4, n_cols, 2) and ``tmp``
+    are work arrays. Returns the new ``(y, v)``.
+    """
+    hh = 0.5 * h
+    ky = np.empty(4)
+    kv = np.empty(4)
+    yy, vv = y, v
+    for stage in range(4):
+        if stage > 0:
+            c = h if stage == 3 else hh
+            yy = y + c * ky[stage - 1]
+            vv = v + c * kv[stage - 1]
+            if jac:
+                for j in range(cols.shape[0]):
+                    tmp[j, 0] = cols[j, 0] + c * k[stage - 1, j, 0]
+                    tmp[j, 1] = cols[j, 1] + c * k[stage - 1, j, 1]
+        a, ay, av, d0, d1 = acc(code, yy, vv, ui, th, s, alpha, g)
+        ky[stage] = vv
+        kv[stage] = a + F
+        if jac:
+            _column_rates(cols if stage == 0 else tmp, ay, av, d0, d1, nth, level, k[stage])
+    w = h / 6.0
+    y += w * (ky[0] + 2.0 * ky[1] + 2.0 * ky[2] + ky[3])
+    v += w * (kv[0] + 2.0 * kv[1] + 2.0 * kv[2] + kv[3])
+    if jac:
+        for j in range(cols.shape[0]):
+            for q in range(2):
+                cols[j, q] += w * (k[0, j, q] + 2.0 * k[1, j, q] + 2.0 * k[2, j, q] + k[3, j, q])
+    return y, v
+
+
+@njit(cache=True)
+def integrate(code, th, alpha, g, level, x0, eta, taus, signs, dt, u, t_start, n, jac):
+    r"""The sampled trajectory of the piecewise-smooth model, with its variational columns.
+
+    RK4 on the sample grid, each step split at a switch inside it; at ``tau_k`` the
+    velocity jumps by ``eta_k`` (eq. 31-32) or the level is set to ``eta_k`` (eq. 36-37),
+    and the segment's fundamental matrix ``Phi(t, tau_k)`` restarts from the identity.
+
+    Args:
+        code: Model code (see :func:`acc`).
+        th: Unknowns (float64 array).
+        alpha: The block's slenderness angle [rad].
+        g: The block's gravity [m/s^2].
+        level: Whether the model is a level model (``x0`` holds ``F_0``).
+        x0: Initial state ``(y, y'[, F])`` at ``t_start``.
+        eta: One nuisance per switch.
+        taus: Switch instants [s], increasing.
+        signs: Per-segment signs (``len(taus) + 1``).
+        dt: Sample period [s].
+        u: Input samples of the whole record (held over each period).
+        t_start: Start time [s]; the first output is at it, the next ones at the grid
+            points after it.
+        n: Samples to return.
+        jac: Also integrate the variational columns.
+
+    Returns:
+        ``(y, basis, n_applied, index, phi, w, z, after, final)``: the output ``(n,)``;
+        the basis ``(n, 2 + n_theta [+ 1])`` (``Phi``'s first row, ``d y / d theta``,
+        ``d y / d F`` of the segment; ``(0, .)`` without ``jac``); how many switches were
+        applied; per applied switch the first sample after it, ``Phi`` at its end
+        ``(2, 2)``, ``f(tau^-) - f(tau^+)`` and ``(dy, dv) / d F`` at it; the state
+        ``(y, y', F)`` just after each switch and after the last sample.
+    """
+    nth = th.shape[0]
+    n_k = taus.shape[0]
+    nc = 2 + nth + (1 if level else 0)
+    y, v = x0[0], x0[1]
+    F = x0[2] if level else 0.0
+    cols = np.zeros((nc, 2))
+    cols[0, 0] = 1.0
+    cols[1, 1] = 1.0
+    k4 = np.zeros((4, nc, 2))
+    tmp = np.zeros((nc, 2))
+    out = np.empty(n)
+    basis = np.empty((n if jac else 0, nc))
+    index = np.zeros(n_k, np.int64)
+    phi = np.zeros((n_k, 2, 2))
+    w = np.zeros((n_k, 2))
+    z = np.zeros((n_k, 2))
+    after = np.zeros((n_k, 3))
+    n_u = u.shape[0]
+    k = 0
+    s = signs[0]
+    i0 = math.floor(t_start / dt + 1e-9) + 1  # the first grid point after t_start
+    tcur = t_start
+    out[0] = y
+    if jac:
+        for j in range(nc):
+            basis[0, j] = cols[j, 0]
+    for i in range(1, n):
+        t1 = (i0 + i - 1) * dt
+        ui = u[min(n_u - 1, max(0, math.floor(tcur / dt + 1e-9)))]
+        while k < n_k and taus[k] <= t1 + 1e-9 * dt:  # (as refine's segment bounds round)
+            h = taus[k] - tcur
+            if h > 0:
+                y, v = _rk4(code, th, alpha, g, nth, level, y, v, F, s, ui, h, jac, cols, k4, tmp)
+            tcur = taus[k]
+            a_minus = acc(code, y, v, ui, th, s, alpha, g)[0] + F
+            v_minus = v
+            if level:
+                F = eta[k]
+            else:
+                v += eta[k]
+            s = signs[k + 1]
+            after[k, 0], after[k, 1], after[k, 2] = y, v, F
+            if jac:
+                a_plus = acc(code, y, v, ui, th, s, alpha, g)[0] + F
+                index[k] = i
+                for r in range(2):
+                    for c in range(2):
+                        phi[k, r, c] = cols[c, r]
+                w[k, 0], w[k, 1] = v_minus - v, a_minus - a_plus
+                if level:
+                    z[k, 0], z[k, 1] = cols[nc - 1, 0], cols[nc - 1, 1]
+                    cols[nc - 1, 0] = cols[nc - 1, 1] = 0.0
+                cols[0, 0], cols[0, 1], cols[1, 0], cols[1, 1] = 1.0, 0.0, 0.0, 1.0
+            k += 1
+        h = t1 - tcur
+        if h > 0:
+            y, v = _rk4(code, th, alpha, g, nth, level, y, v, F, s, ui, h, jac, cols, k4, tmp)
+        tcur = t1
+        out[i] = y
+        if jac:
+            for j in range(nc):
+                basis[i, j] = cols[j, 0]
+    final = np.array([y, v, F])
+    return out, basis, k, index, phi, w, z, after, final
+
+
+@njit(cache=True)
+def segment_grams(basis, y_model, y_obs, bounds):
+    r"""Per segment, the Gram matrix of the basis and its product with the residual.
+
+    For segment ``k`` (samples ``bounds[k]`` to ``bounds[k + 1]``), with ``B_k`` its basis
+    rows and ``r = y_model - y_obs`` (NaN samples of ``y_obs`` left out):
+    ``G_k = B_k^T B_k``, ``b_k = B_k^T r`` and ``r^T r``; with the coefficient maps these
+    give ``J^T J = sum_k M_k^T G_k M_k`` and ``J^T r = sum_k M_k^T b_k``.
+
+    Returns:
+        ``(G, b, rr)`` of shapes ``(K, nc, nc)``, ``(K, nc)``, ``(K,)``.
+    """
+    n_seg = bounds.shape[0] - 1
+    nc = basis.shape[1]
+    G = np.zeros((n_seg, nc, nc))
+    b = np.zeros((n_seg, nc))
+    rr = np.zeros(n_seg)
+    for k in range(n_seg):
+        for i in range(bounds[k], bounds[k + 1]):
+            if not math.isfinite(y_obs[i]):
+                continue
+            r = y_model[i] - y_obs[i]
+            rr[k] += r * r
+            for p in range(nc):
+                bp = basis[i, p]
+                b[k, p] += bp * r
+                for q in range(p + 1):
+                    G[k, p, q] += bp * basis[i, q]
+        for p in range(nc):
+            for q in range(p):
+                G[k, q, p] = G[k, p, q]
+    return G, b, rr
 
 
 @dataclasses.dataclass(frozen=True)
@@ -49,24 +285,45 @@ class SegmentModel:
 
     Attributes:
         name: Model name (the :data:`~.presets.MODELS` names).
-        theta: Names of the unknowns, in the order ``acc`` reads them.
+        theta: Names of the unknowns, in the order :func:`acc` reads them.
         jump: ``"velocity"`` (``y'`` jumps at a switch) or ``"level"`` (``F`` jumps).
-        acc: The right-hand side and its partial derivatives.
-        signed: Whether ``acc`` reads a per-segment sign (``sgn y`` on the segment).
-        uses_input: Whether ``acc`` reads the input.
+        code: The kernels' model code (see :func:`acc`).
+        signed: Whether the right-hand side reads a per-segment sign (``sgn y``).
+        uses_input: Whether the right-hand side reads the input.
+        alpha: The block's slenderness angle [rad] (unused by the other plants).
+        g: The block's gravity [m/s^2] (unused by the other plants).
     """
 
     name: str
     theta: tuple[str, ...]
     jump: str
-    acc: AccFunction
+    code: int
     signed: bool = False
     uses_input: bool = False
+    alpha: float = 0.25
+    g: float = 9.81
 
     @property
     def n_state(self) -> int:
         """Initial-state parameters: ``(y0, v0)``, plus ``F0`` for a level model."""
         return 3 if self.jump == "level" else 2
+
+    @property
+    def n_basis(self) -> int:
+        """Basis functions per segment: ``Phi``'s two, one per unknown, ``d/dF`` (level)."""
+        return 2 + len(self.theta) + (1 if self.jump == "level" else 0)
+
+    def acc(self, y: float, v: float, u: float, theta: Sequence[float], s: float) -> tuple:
+        """The right-hand side and its partial derivatives (:func:`acc`).
+
+        Returns:
+            ``(a, da/dy, da/dv, (da/dtheta_j, ...))``.
+        """
+        th = np.asarray(theta, dtype=np.float64)
+        a, ay, av, d0, d1 = acc(
+            self.code, float(y), float(v), float(u), th, float(s), self.alpha, self.g
+        )
+        return a, ay, av, (d0, d1)[: len(self.theta)]
 
 
 @dataclasses.dataclass
@@ -80,19 +337,96 @@ class Trajectory:
             when they are free.
         state: ``(y, y', F)`` after the last sample.
         after_switch: ``(y, y', F)`` just after each switch.
-        index: Which of the ``n`` requested samples ``y`` holds (all unless ``stride``).
     """
 
     y: np.ndarray
     jac: np.ndarray | None
     state: tuple[float, float, float]
     after_switch: list[tuple[float, float, float]]
-    index: np.ndarray
 
 
 def pack(theta: Sequence[float], x0: Sequence[float], eta: Sequence[float], taus=()) -> np.ndarray:
     """One parameter vector ``[theta, x0, eta, taus]``."""
     return np.concatenate([np.asarray(v, dtype=np.float64).ravel() for v in (theta, x0, eta, taus)])
+
+
+def _f64(v) -> np.ndarray:
+    return np.ascontiguousarray(np.asarray(v, dtype=np.float64).reshape(-1))
+
+
+def _run(model, theta, x0, eta, taus, signs, dt, u, n, t_start, jac):
+    """:func:`integrate` with its arguments in the kernel's dtypes (one specialisation)."""
+    return integrate(
+        int(model.code),
+        _f64(theta),
+        float(model.alpha),
+        float(model.g),
+        model.jump == "level",
+        _f64(x0),
+        _f64(eta),
+        _f64(taus),
+        _f64(signs),
+        float(dt),
+        _f64(u),
+        float(t_start),
+        int(n),
+        bool(jac),
+    )
+
+
+def coefficient_maps(
+    model: SegmentModel,
+    n_k: int,
+    phi: np.ndarray,
+    w: np.ndarray,
+    z: np.ndarray,
+    n_applied: int,
+    time_columns: bool,
+) -> list[np.ndarray]:
+    """Each segment's map ``M_k`` from its basis to the Jacobian's columns (``J_k = B_k M_k``).
+
+    Every nuisance column is a state perturbation carried by the segment's own
+    fundamental matrix ``Phi_k(t) = Phi(t, tau_k)`` (reset at each switch; a global
+    ``Phi(t) Phi(tau)^-1`` cancels catastrophically when the state decays, e.g. the
+    thermostat's ``e^{-a t}``): ``(1, 0)`` and ``(0, 1)`` for ``(y_0, y'_0)``, ``e_2`` for
+    a velocity jump, ``f(tau^-) - f(tau^+)`` for an instant, and ``d x / d F_k`` at the end
+    of its segment for a level.
+
+    Args:
+        model: The plant.
+        n_k: Switches (nuisances) in the parameter vector.
+        phi: ``Phi`` at the end of each segment, ``(n_applied, 2, 2)``.
+        w: ``f(tau^-) - f(tau^+)`` at each switch.
+        z: ``(dy, dv) / d F`` at the end of each segment (level models).
+        n_applied: Switches inside the simulated span.
+        time_columns: Add the columns of the instants.
+
+    Returns:
+        ``n_applied + 1`` arrays of shape ``(n_basis, n_params)``.
+    """
+    nth, ns = len(model.theta), model.n_state
+    level = model.jump == "level"
+    n_cols = nth + ns + n_k + (n_k if time_columns else 0)
+    V = np.zeros((2, n_cols))  # the (y, y') perturbation each column carries into a segment
+    V[0, nth] = V[1, nth + 1] = 1.0
+    maps = []
+    for kk in range(n_applied + 1):
+        M = np.zeros((model.n_basis, n_cols))
+        M[:2] = V
+        M[2 + np.arange(nth), np.arange(nth)] = 1.0
+        if level:
+            M[2 + nth, nth + 2 + kk] = 1.0  # F_0 (in x0), then F_1, F_2, ... (in eta)
+        maps.append(M)
+        if kk == n_applied:
+            break
+        V = phi[kk] @ V
+        if level:
+            V[:, nth + 2 + kk] = z[kk]
+        else:
+            V[:, nth + ns + kk] = (0.0, 1.0)
+        if time_columns:
+            V[:, nth + ns + n_k + kk] = w[kk]
+    return maps
 
 
 def simulate(
@@ -109,7 +443,6 @@ def simulate(
     t_start: float = 0.0,
     jac: bool = False,
     time_columns: bool = False,
-    stride: int = 1,
 ) -> Trajectory:
     """Integrate the model over ``n`` samples at ``t_i = i dt`` from ``t_start``.
 
@@ -126,196 +459,110 @@ def simulate(
         n: Samples to return: the first at ``t_start`` (which need not lie on the grid),
             the next ones at the grid points after it.
         t_start: Start time [s].
-        jac: Also return the Jacobian.
+        jac: Also return the (dense) Jacobian; the fit itself uses :func:`reduced`.
         time_columns: Add the columns of the instants (with ``jac``).
-        stride: Output every ``stride``-th sample only (and the last), integrating with
-            that step and the held input read at the RK4 stage times: a cheap
-            approximation of the trajectory for Jacobians at high sample rates.
 
     Returns:
         The trajectory.
     """
-    acc, level = model.acc, model.jump == "level"
-    th = [float(v) for v in theta]
-    taus = [float(v) for v in taus]
-    nth, n_k = len(th), len(taus)
-    y, v = float(x0[0]), float(x0[1])
-    F = float(x0[2]) if level else 0.0
-    # Columns of the variational system, each (dy, dv): Phi's two columns, theta, z.
-    cols = [[1.0, 0.0], [0.0, 1.0]] + [[0.0, 0.0] for _ in range(nth)]
-    if level:
-        cols.append([0.0, 0.0])
-    forcing = len(cols)
-    switch_info = []
-    after_switch = []
-    k = 0
-    sign = float(signs[0])
-    i0 = math.floor(t_start / dt + 1e-9) + 1  # the first grid point after t_start
-    tcur = float(t_start)
-
-    def deriv(yy, vv, cc, ui):
-        a, ay, av, ath = acc(yy, vv, ui, th, sign)
-        if not jac:
-            return vv, a + F, None
-        dc = [[c[1], ay * c[0] + av * c[1]] for c in cc]
-        for j in range(nth):
-            dc[2 + j][1] += ath[j]
-        if level:
-            dc[2 + nth][1] += 1.0
-        return vv, a + F, dc
-
-    def rk4(h, ui, um=None, ue=None):
-        nonlocal y, v, cols
-        um = ui if um is None else um
-        ue = ui if ue is None else ue
-        k1y, k1v, c1 = deriv(y, v, cols, ui)
-        hh = 0.5 * h
-        if jac:
-            m1 = [[c[0] + hh * d[0], c[1] + hh * d[1]] for c, d in zip(cols, c1, strict=True)]
-        else:
-            m1 = None
-        k2y, k2v, c2 = deriv(y + hh * k1y, v + hh * k1v, m1, um)
-        if jac:
-            m2 = [[c[0] + hh * d[0], c[1] + hh * d[1]] for c, d in zip(cols, c2, strict=True)]
-        else:
-            m2 = None
-        k3y, k3v, c3 = deriv(y + hh * k2y, v + hh * k2v, m2, um)
-        if jac:
-            m3 = [[c[0] + h * d[0], c[1] + h * d[1]] for c, d in zip(cols, c3, strict=True)]
-        else:
-            m3 = None
-        k4y, k4v, c4 = deriv(y + h * k3y, v + h * k3v, m3, ue)
-        s = h / 6.0
-        y += s * (k1y + 2.0 * k2y + 2.0 * k3y + k4y)
-        v += s * (k1v + 2.0 * k2v + 2.0 * k3v + k4v)
-        if jac:
-            cols = [
-                [
-                    c[0] + s * (a[0] + 2.0 * b[0] + 2.0 * d[0] + e[0]),
-                    c[1] + s * (a[1] + 2.0 * b[1] + 2.0 * d[1] + e[1]),
-                ]
-                for c, a, b, d, e in zip(cols, c1, c2, c3, c4, strict=True)
-            ]
-
-    n_u = len(u)
-
-    def u_at(tt, side):  # the held input at time tt (just after it, or just before)
-        return float(u[min(n_u - 1, max(0, math.floor(tt / dt + side)))])
-
-    def step(h):
-        if stride == 1:
-            rk4(h, ui)
-        else:
-            rk4(h, u_at(tcur, 1e-9), u_at(tcur + 0.5 * h, 1e-9), u_at(tcur + h, -1e-9))
-
-    n_grid = n
-    targets = [i0 + j for j in range(n_grid - 1)]
-    if stride > 1:  # every stride-th sample, and the last one
-        targets = targets[stride - 1 :: stride] + ([targets[-1]] if (n_grid - 1) % stride else [])
-    n = len(targets) + 1
-    index = np.array([0] + [j - i0 + 1 for j in targets])
-    out = np.empty(n)
-    out[0] = y
-    if jac:
-        rec = np.empty((len(cols), n))
-        rec[:, 0] = [c[0] for c in cols]
-    for i in range(1, n):
-        t1 = targets[i - 1] * dt
-        ui = u_at(tcur, 1e-9)
-        while k < n_k and taus[k] <= t1 + 1e-9 * dt:  # (as _segment_bounds rounds)
-            h = taus[k] - tcur
-            if h > 0:
-                step(h)
-            tcur = float(taus[k])
-            a_minus = acc(y, v, ui, th, sign)[0] + F
-            v_minus = v
-            if level:
-                F = float(eta[k])
-            else:
-                v += float(eta[k])
-            sign = float(signs[k + 1])
-            after_switch.append((y, v, F))
-            if jac:
-                a_plus = acc(y, v, ui, th, sign)[0] + F
-                phi = ((cols[0][0], cols[1][0]), (cols[0][1], cols[1][1]))
-                w_tau = (v_minus - v, a_minus - a_plus)
-                z = (cols[forcing - 1][0], cols[forcing - 1][1]) if level else None
-                switch_info.append((i, phi, w_tau, z))
-                cols[0], cols[1] = [1.0, 0.0], [0.0, 1.0]
-                if level:
-                    cols[forcing - 1] = [0.0, 0.0]
-            k += 1
-        h = t1 - tcur
-        if h > 0:
-            step(h)
-        tcur = t1
-        out[i] = y
-        if jac:
-            rec[:, i] = [c[0] for c in cols]
+    out, basis, n_applied, index, phi, w, z, after, final = _run(
+        model, theta, x0, eta, taus, signs, dt, u, n, t_start, jac
+    )
+    after_switch = [tuple(float(x) for x in row) for row in after[:n_applied]]
+    state = tuple(float(x) for x in final)
     if not jac:
-        return Trajectory(out, None, (y, v, F), after_switch, index)
-    # Every nuisance column is a state perturbation carried by the segment's own
-    # fundamental matrix Phi_k(t) = Phi(t, tau_k) (reset at each switch; a global
-    # Phi(t) Phi(tau)^-1 cancels catastrophically when the state decays, e.g. the
-    # thermostat's e^{-a t}).
-    n_state = model.n_state
-    n_cols = nth + n_state + n_k + (n_k if time_columns else 0)
-    J = np.zeros((n, n_cols))
-    J[:, :nth] = rec[2 : 2 + nth].T
-    vecs = {nth: (1.0, 0.0), nth + 1: (0.0, 1.0)}
-    bounds = [0] + [info[0] for info in switch_info] + [n]
-    for kk in range(n_k + 1):
-        rows = slice(bounds[kk], bounds[kk + 1])
-        r0, r1 = rec[0, rows], rec[1, rows]
-        for col, (c0, c1) in vecs.items():
-            J[rows, col] += r0 * c0 + r1 * c1
-        if level:
-            J[rows, nth + 2 + kk] += rec[forcing - 1, rows]
-        if kk == n_k:
-            break
-        _, ((p11, p12), (p21, p22)), w_tau, z = switch_info[kk]
-        vecs = {col: (p11 * c0 + p12 * c1, p21 * c0 + p22 * c1) for col, (c0, c1) in vecs.items()}
-        if level:
-            vecs[nth + 2 + kk] = z
-        else:
-            vecs[nth + n_state + kk] = (0.0, 1.0)
-        if time_columns:
-            vecs[nth + n_state + n_k + kk] = w_tau
-    return Trajectory(out, J, (y, v, F), after_switch, index)
+        return Trajectory(out, None, state, after_switch)
+    maps = coefficient_maps(model, len(eta), phi, w, z, n_applied, time_columns)
+    bounds = [0, *index[:n_applied].tolist(), n]
+    J = np.empty((n, maps[0].shape[1]))
+    for kk, M in enumerate(maps):
+        J[bounds[kk] : bounds[kk + 1]] = basis[bounds[kk] : bounds[kk + 1]] @ M
+    return Trajectory(out, J, state, after_switch)
+
+
+@dataclasses.dataclass
+class Reduced:
+    """The output-error residual and Jacobian, orthogonally reduced (:func:`reduced`).
+
+    Attributes:
+        residual: ``Q^T r`` and ``||(I - Q Q^T) r||``: a few values per segment whose
+            sum of squares is the residual sum of squares.
+        jac: ``Q^T J``, shape ``(len(residual), n_params)``: ``jac^T jac = J^T J``.
+        rss: ``r^T r``.
+        y: The model output at the samples.
+    """
+
+    residual: np.ndarray
+    jac: np.ndarray
+    rss: float
+    y: np.ndarray
+
+
+# Eigenvalues of a segment's scaled Gram matrix below this fraction of the largest are
+# directions the segment's samples do not resolve (e.g. a segment of one sample).
+RANK_TOLERANCE = 1e-15
+
+
+def reduced(
+    model: SegmentModel,
+    theta: Sequence[float],
+    x0: Sequence[float],
+    eta: Sequence[float],
+    taus: Sequence[float],
+    signs: Sequence[float],
+    dt: float,
+    u: np.ndarray,
+    y_obs: np.ndarray,
+    *,
+    time_columns: bool = False,
+) -> Reduced:
+    r"""The residual ``r = y_model - y_obs`` and Jacobian ``J`` of the fit, reduced.
+
+    On segment ``k`` the Jacobian is ``B_k M_k`` (module doc). With ``Q_k`` an orthonormal
+    basis of ``B_k``'s columns (``B_k = Q_k R_k``, from the eigenvectors of the scaled
+    Gram matrix ``G_k``), the block-diagonal ``Q`` spans every column of ``J``, so
+
+    .. math::
+
+        \|r + J \delta\|^2 = \|Q^T r + R M \delta\|^2 + \|(I - Q Q^T) r\|^2
+
+    for every step ``delta``: the reduced pair has the Gauss-Newton model, the residual
+    norm, ``J^T J`` and ``J^T r`` of the full one, in ``n_basis`` rows per segment plus
+    one. NaN samples of ``y_obs`` are left out. Arguments as :func:`simulate` (the
+    samples from ``t = 0``, ``n = len(y_obs)``).
+
+    Returns:
+        The reduced residual and Jacobian.
+    """
+    y_obs = _f64(y_obs)
+    n = len(y_obs)
+    out, basis, n_applied, index, phi, w, z, _, _ = _run(
+        model, theta, x0, eta, taus, signs, dt, u, n, 0.0, True
+    )
+    bounds = np.concatenate([[0], index[:n_applied], [n]]).astype(np.int64)
+    G, b, rr = segment_grams(basis, out, y_obs, bounds)
+    maps = coefficient_maps(model, len(eta), phi, w, z, n_applied, time_columns)
+    nb = model.n_basis
+    res = np.zeros(nb * (len(eta) + 1) + 1)  # (rows of switches past the end stay 0)
+    jac = np.zeros((len(res), maps[0].shape[1]))
+    if not (np.all(np.isfinite(G)) and np.all(np.isfinite(b)) and np.all(np.isfinite(rr))):
+        return Reduced(np.full(len(res), np.inf), jac * np.nan, math.inf, out)
+    for kk, M in enumerate(maps):
+        d = np.sqrt(np.diag(G[kk]))
+        d[~(d > 0)] = 1.0
+        lam, vec = np.linalg.eigh(G[kk] / np.outer(d, d))
+        keep = lam > RANK_TOLERANCE * max(float(lam[-1]), 0.0)
+        vec = vec[:, keep]
+        rows = slice(nb * kk, nb * kk + int(keep.sum()))
+        # B = Q R with R = Lambda^1/2 V^T D; Q^T r = R^-T B^T r = Lambda^-1/2 V^T D^-1 b
+        res[rows] = (vec.T @ (b[kk] / d)) / np.sqrt(lam[keep])
+        jac[rows] = (np.sqrt(lam[keep])[:, None] * (vec.T * d)) @ M
+    rss = float(rr.sum())
+    res[-1] = math.sqrt(max(rss - float(res @ res), 0.0))
+    return Reduced(res, jac, rss, out)
 
 
 # --------------------------------------------------------------------- the plants
-
-
-def _thermostat(y, v, u, th, s):
-    a = th[0]
-    return -a * v, 0.0, -a, (-v,)
-
-
-def _ball(y, v, u, th, s):
-    return -th[0], 0.0, 0.0, (-1.0,)
-
-
-def _ball_forced(y, v, u, th, s):
-    return -th[0] + th[1] * u, 0.0, 0.0, (-1.0, u)
-
-
-def _pendulum(y, v, u, th, s):
-    sn = math.sin(y)
-    return -th[0] * sn + u, -th[0] * math.cos(y), 0.0, (-sn,)
-
-
-def block_acc(alpha: float, g: float) -> AccFunction:
-    """Housner's right-hand side ``-p2 [sin(alpha s - theta) + (u/g) cos(alpha s - theta)]``."""
-
-    def acc(y, v, u, th, s):
-        ph = alpha * s - y
-        sn, cs = math.sin(ph), math.cos(ph)
-        r = u / g
-        f = sn + r * cs
-        return -th[0] * f, -th[0] * (-cs + r * sn), 0.0, (-f,)
-
-    return acc
 
 
 def segment_model(
@@ -327,19 +574,26 @@ def segment_model(
     ``p2``, ``a0``.
     """
     if name == "thermostat":
-        return SegmentModel(name, ("a",), "velocity", _thermostat)
+        return SegmentModel(name, ("a",), "velocity", THERMOSTAT)
     if name == "bouncing-ball":
         if with_input:
-            return SegmentModel(name, ("g", "m_inv"), "velocity", _ball_forced, uses_input=True)
-        return SegmentModel(name, ("g",), "velocity", _ball)
+            return SegmentModel(name, ("g", "m_inv"), "velocity", BALL_FORCED, uses_input=True)
+        return SegmentModel(name, ("g",), "velocity", BALL)
     if name == "rocking-block":
         if not (0 < alpha < math.pi / 2):
             raise ValueError(f"alpha must be in (0, pi/2) [rad], actual value: {alpha!r}")
         return SegmentModel(
-            name, ("p2",), "velocity", block_acc(alpha, g), signed=True, uses_input=True
+            name,
+            ("p2",),
+            "velocity",
+            BLOCK,
+            signed=True,
+            uses_input=True,
+            alpha=float(alpha),
+            g=float(g),
         )
     if name == "friction-pendulum":
-        return SegmentModel(name, ("a0",), "level", _pendulum, uses_input=True)
+        return SegmentModel(name, ("a0",), "level", PENDULUM, uses_input=True)
     from .presets import MODELS
 
     raise ValueError(f"model must be one of {MODELS}, actual value: {name!r}")
