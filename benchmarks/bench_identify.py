@@ -15,6 +15,13 @@ error over stage 1's, in CRLB units; the refined error on noise-free data. Runs 
 cores.
 
 Run: ``python benchmarks/bench_identify.py [--seeds 20] [--rates low|high|both]``.
+
+Stage 2's speed alone: ``python benchmarks/bench_identify.py --stage2-speed`` times
+:func:`stage2_seconds` (stage 2 of :func:`~impulsive_gym.estimators.identify` after its
+stage 1 and first detection, which are not timed) on the records of :data:`SPEED`:
+5,000 samples of every plant and 100,000 samples of the pendulum at 1 kHz, with the
+noise of :data:`bench_estimators.CASES`; it prints the first call (numba compilation,
+or loading the cache) on its own line.
 """
 
 from __future__ import annotations
@@ -33,6 +40,7 @@ import bench_estimators as be
 
 from impulsive_gym.envs.rollout import relative_noise, relative_noise_std, rollout
 from impulsive_gym.estimators import identify
+from impulsive_gym.estimators.identify import run_stage1, run_stage2
 from impulsive_gym.estimators.online import EVENT_KINDS
 from impulsive_gym.estimators.presets import DESIGN, design, model_description
 from impulsive_gym.estimators.refine import crlb, naive_fit, oracle_fit, switch_time_crlb
@@ -54,6 +62,63 @@ def record(model: str, dt: float, seed: int):
         case.env_id, case.duration, seed=seed, options=case.options, input_fn=case.policy, dt=dt
     )
     return rec.t, rec.y_true, rec.u, rec.switch_times
+
+
+# Stage-2 speed records: (plant, sample period [s], duration [s]) of 5,000 samples each,
+# and the 1 kHz pendulum record of 100,000 samples.
+SPEED = (
+    ("thermostat", 0.02, 100.0),
+    ("bouncing-ball", 0.0018, 9.0),
+    ("rocking-block", 0.0006, 3.0),
+    ("friction-pendulum", 0.02, 100.0),
+    ("friction-pendulum", 0.001, 100.0),
+)
+
+
+def speed_record(model: str, dt: float, duration: float, seed: int = 0):
+    """A noisy ``(t, y, u, true instants)`` of ``round(duration / dt)`` samples."""
+    case = be.CASES[model]
+    rec = rollout(
+        case.env_id,
+        duration - 0.5 * dt,
+        seed=seed,
+        options=case.options,
+        input_fn=case.policy,
+        dt=dt,
+    )
+    noise = relative_noise(np.random.default_rng(seed), rec.y_true, case.level, case.noise)
+    return rec.t, rec.y_true + noise, rec.u, rec.switch_times
+
+
+def stage2_seconds(model: str, t, y, u, dwell: float, repeat: int = 1):
+    """Wall time [s] of stage 2 alone on one record (the fastest of ``repeat`` runs).
+
+    Stage 1 and the first detection (:func:`run_stage1`) run once, untimed; each timed
+    run is :func:`run_stage2` from them, which with it makes up :func:`identify`.
+
+    Returns:
+        ``(seconds, identification)``.
+    """
+    first = run_stage1(model, t, y, u, dwell)
+    best = math.inf
+    for _ in range(repeat):
+        start = time.perf_counter()
+        res = run_stage2(first)
+        best = min(best, time.perf_counter() - start)
+    return best, res
+
+
+def stage2_speed(repeat: int = 3) -> None:
+    """Print stage 2's wall time on the :data:`SPEED` records (one process, one thread)."""
+    t, y, u, _ = speed_record("bouncing-ball", 0.02, 9.0)
+    start = time.perf_counter()
+    identify("bouncing-ball", t, y, u, dwell=be.DWELL["bouncing-ball"])
+    print(f"first call (compile or load the kernels' cache): {time.perf_counter() - start:.2f} s")
+    print(f"{'plant':18s} {'rate':>6s} {'samples':>8s} {'switches':>8s} {'stage 2 [s]':>11s}")
+    for model, dt, duration in SPEED:
+        t, y, u, true = speed_record(model, dt, duration)
+        seconds, _ = stage2_seconds(model, t, y, u, be.DWELL[model], repeat)
+        print(f"{model:18s} {1 / dt:5.0f}H {len(t):8d} {len(true):8d} {seconds:11.2f}")
 
 
 def match(true: np.ndarray, found: np.ndarray, tol: float):
@@ -118,7 +183,12 @@ def main() -> None:
     parser.add_argument("--models", nargs="*", default=list(RATES))
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     parser.add_argument("--rates", choices=("low", "high", "both"), default="both")
+    parser.add_argument("--stage2-speed", action="store_true", help="time stage 2 alone")
     args = parser.parse_args()
+    if args.stage2_speed:
+        one_thread_per_worker()
+        stage2_speed()
+        return
     pick = {"low": slice(0, 1), "high": slice(1, 2), "both": slice(0, 2)}[args.rates]
     rates = {m: RATES[m][pick] for m in RATES}
     tasks = [(m, dt, s) for m in args.models for dt in rates[m] for s in range(args.seeds)]

@@ -118,6 +118,69 @@ def identify(
 def _identify(name, t, y, u, dwell, stage, with_input, threshold, alpha, g, known, box):
     if stage not in (1, 2):
         raise ValueError(f"stage must be 1 or 2, actual value: {stage!r}")
+    first = run_stage1(name, t, y, u, dwell, with_input, threshold, alpha, g, known)
+    box["stage1"] = first.stage1
+    if stage == 1:
+        return _result(name, first.coefs, None, first.det.times, first.sigma, first.det, 1)
+    return run_stage2(first)
+
+
+@dataclasses.dataclass
+class StageOne:
+    """What stage 2 starts from (:func:`run_stage1`): the record, stage 1, the detection.
+
+    Attributes:
+        name: The plant.
+        t: Sample times [s].
+        y: Measured output (NaN where missing).
+        y_det: ``y`` with its gaps bridged (what detection filters).
+        u: Input samples (zeros for a plant without input).
+        model: The model description of class (8).
+        coefs: Stage 1's coefficients (the held ones at their given values).
+        held: The held unknowns (model names).
+        det: The detection from stage 1's coefficients.
+        sigma: The noise std estimated from the data.
+        filt: Stage 1's filter.
+        dwell: The dwell-time bound [s].
+        threshold: The detection threshold.
+        model_kw: ``with_input``, ``alpha``, ``g``.
+        stage1: The annihilation estimator's final estimate.
+    """
+
+    name: str
+    t: np.ndarray
+    y: np.ndarray
+    y_det: np.ndarray
+    u: np.ndarray
+    model: object
+    coefs: dict
+    held: dict
+    det: Detection
+    sigma: float
+    filt: object
+    dwell: float
+    threshold: float
+    model_kw: dict
+    stage1: Estimate
+
+
+def run_stage1(
+    name,
+    t,
+    y,
+    u=None,
+    dwell=None,
+    with_input=False,
+    threshold=DEFAULT_THRESHOLD,
+    alpha=0.25,
+    g=9.81,
+    known=None,
+) -> StageOne:
+    """Stage 1 of :func:`identify` and the first detection (arguments as there).
+
+    With :func:`run_stage2` this is :func:`identify` in two calls: the way to time stage
+    2 alone (``benchmarks/bench_identify.py --stage2-speed``).
+    """
     t = np.asarray(t, dtype=np.float64).reshape(-1)
     y = np.asarray(y, dtype=np.float64).reshape(-1)
     dt = (t[-1] - t[0]) / (len(t) - 1)
@@ -129,7 +192,6 @@ def _identify(name, t, y, u, dwell, stage, with_input, threshold, alpha, g, know
     # stage 1 of the two-stage method: the minors alone (a gated one refines the same)
     est = make_estimator(name, dt, dwell=dwell, known=known, switch_gate=False, **model_kw)
     stage1 = est.run(t - t[0], y, u if model.uses_input else None, diagnostics=False).final
-    box["stage1"] = stage1
     coefs = model_values(stage1.params)
     held = model_values(known or {})
     coefs.update(held)
@@ -139,13 +201,37 @@ def _identify(name, t, y, u, dwell, stage, with_input, threshold, alpha, g, know
     y_det = y if ok.all() else np.interp(np.arange(len(y)), np.flatnonzero(ok), y[ok])
     sigma = estimate_noise_std(y_det)
     det = detect_switches(model, coefs, t, y_det, u, filt, noise_std=sigma, threshold=threshold)
-    if stage == 1:
-        return _result(name, coefs, None, det.times, sigma, det, 1)
-    seg = segment_model(name, with_input=with_input, alpha=alpha, g=g)
+    return StageOne(
+        name,
+        t,
+        y,
+        y_det,
+        u,
+        model,
+        coefs,
+        held,
+        det,
+        sigma,
+        filt,
+        dwell,
+        threshold,
+        model_kw,
+        stage1,
+    )
+
+
+def run_stage2(first: StageOne) -> Identification:
+    """Stage 2 of :func:`identify`: the output-error fits and the rounds of detection."""
+    name, t, y, y_det, u = first.name, first.t, first.y, first.y_det, first.u
+    model, coefs, held, det, sigma = first.model, first.coefs, first.held, first.det, first.sigma
+    filt, dwell, threshold = first.filt, first.dwell, first.threshold
+    seg = segment_model(name, **first.model_kw)
     if name in EVENTS:
-        return _identify_events(
+        result = _identify_events(
             seg, t, y, y_det, u, coefs, det, sigma, dwell, threshold, name, sorted(held)
         )
+        result.stage1 = first.stage1
+        return result
     free = True
     theta0 = [coefs[k] for k in seg.theta]
     fit = None
@@ -185,7 +271,9 @@ def _identify(name, t, y, u, dwell, stage, with_input, threshold, alpha, g, know
         if same:
             break
         times = det.times
-    return _result(name, coefs, fit, fit.switch_times if fit else det.times, sigma, det, rounds)
+    result = _result(name, coefs, fit, fit.switch_times if fit else det.times, sigma, det, rounds)
+    result.stage1 = first.stage1
+    return result
 
 
 def _result(name, coefs, fit, times, sigma, det, rounds) -> Identification:
