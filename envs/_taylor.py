@@ -17,14 +17,24 @@ between two events, with ``A``, ``B``, ``C`` constant over a segment:
 ``c = cos x = sum c_k tau^k`` the standard recurrences are ``s_0 = sin x_0``,
 ``c_0 = cos x_0``, ``k s_k = sum_{j=1..k} j x_j c_{k-j}``,
 ``k c_k = -sum_{j=1..k} j x_j s_{k-j}`` and
-``x_{k+2} = (A [k = 0] + B s_k + C c_k) / ((k + 1)(k + 2))``. They are unrolled into
-straight-line code for the fixed order :data:`ORDER` (generated once at import), which
-uses only ``+ - * /`` and therefore runs unchanged on Python floats and on numpy arrays
-of shape ``(N,)``: both do IEEE double arithmetic operation by operation (no fused
-multiply-add), so the scalar and the vectorised integrations agree to the bit wherever
-``math.sin``/``math.cos`` and ``np.sin``/``np.cos`` agree. At import a probe checks that
-they agree (they use the same libm on the platforms tried); where they do not, the
-vectorised path evaluates ``math.sin``/``math.cos`` element by element.
+``x_{k+2} = (A [k = 0] + B s_k + C c_k) / ((k + 1)(k + 2))``, evaluated by
+:func:`_series` for the fixed order :data:`ORDER` (the pendulum with ``C = 0``).
+
+**Kernels.** The series, the sub-step rule, the event-root search and the whole advance
+of one plant over one sample period (its events and switching rules included) are
+numba ``@njit(cache=True)`` functions, written once. A single env calls the period
+kernel (:func:`pendulum_period`, :func:`block_period`) once per step; the vector
+helpers (:func:`advance_pendulum`, :func:`advance_block`) call the row kernels
+(:func:`pendulum_rows`, :func:`block_rows`), which run the same period kernel on each
+of ``N`` rows. A vector env's copy is therefore the single env to the bit by
+construction (sine and cosine included: they are the same compiled calls); numba
+compiles without fast-math, so no multiply-add is fused and the arithmetic is IEEE
+double, operation by operation. The events of a period come back in a fixed-size
+float buffer (:data:`EVENT_WIDTH` numbers a row) that :func:`pendulum_events` and
+:func:`block_events` turn into :class:`~impulsive_gym.envs.base.Event` objects; a
+period with more events than the buffer holds is run again, from the same state, with
+a larger one. Numba caches the compiled kernels in ``__pycache__`` (or, where that is
+not writable, in its user-wide cache directory).
 
 **Sub-step and error bound.** A segment is cut into sub-steps
 ``h = THETA / lambda`` with ``lambda = max(sqrt(|A| + sqrt(B^2 + C^2)), |x'_0|)``
@@ -54,28 +64,23 @@ event surface (a slip from rest, a block leaving ``theta = 0``), ``G`` is divide
 found again. A root is bracketed by ``G(h) <= 0``; the root itself is found by Newton's
 method from the secant point, safeguarded by bisection, until a step is shorter than
 :data:`ROOT_TOLERANCE` times the bracket (a few ulps; at most :data:`NEWTON_ITERATIONS`
-iterations); the vectorised version freezes each element at its own stop, so both give
-the same bits. Two roots inside
+iterations; :func:`_root`). Two roots inside
 one sub-step without a sign change at its end (a touch-and-go) are ruled out for the
 velocity: ``v = x'`` obeys ``v'' = f'(x) v`` with ``|f'| <= R``, so by Sturm's comparison
 theorem its zeros are at least ``pi / sqrt(R) > h`` apart. For the block's ``theta`` they
 are not (a ground acceleration can turn the block back just below 0), so when the velocity
 changes sign inside a sub-step its zero ``tau_v`` (unique, by the same argument) is found
 and ``G(tau_v)`` tested: ``theta`` has its only extremum of the sub-step there.
-
-:func:`pendulum_flow` and :func:`block_flow` are the scalar integrators that the single
-envs call; :func:`advance_pendulum` and :func:`advance_block` advance ``N`` envs over a
-sample period at once with numpy, applying every event at its own instant, and give the
-same results to the bit as ``N`` single envs.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+from numba import njit
 
 from .base import Event
 
@@ -83,211 +88,83 @@ ORDER = 12  # order K of the Taylor polynomial of x
 THETA = 0.1  # sub-step in units of 1/lambda (see the module docstring for the bound)
 NEWTON_ITERATIONS = 60  # cap of the safeguarded Newton iteration of an event root
 ROOT_TOLERANCE = 1e-15  # Newton stops at a step below this fraction of the bracket
-MAX_SUBSTEPS = 10_000_000  # safety net of one integration call
+MAX_SUBSTEPS = 10_000_000  # safety net of one flow
+MAX_EVENTS = 100_000  # safety net of one period (a period holds a handful at most)
 _MIN_SCALE = 1e-150  # floor of lambda [1/s]: keeps h finite for A = B = C = 0
+
+EVENT_NONE, EVENT_IMPACT, EVENT_TIP = 0, 1, 2  # what ended a block flow
+
+# A row of an event buffer: (t [s], kind code, then four numbers of the kind's states):
+# pendulum (y, y_dot before, friction before, friction after), y_dot after being 0;
+# block (theta before, theta_dot before, theta after, theta_dot after).
+EVENT_WIDTH = 6
+EVENT_CAPACITY = 8  # rows of the buffers made by :func:`event_buffer` by default
+PENDULUM_KINDS = ("breakaway", "reversal", "stick")  # kind code -> Event.kind
+BLOCK_KINDS = ("impact", "rest", "uplift", "tip")
+_BREAKAWAY, _REVERSAL, _STICK = 0.0, 1.0, 2.0
+_IMPACT, _REST, _UPLIFT, _TIP = 0.0, 1.0, 2.0, 3.0
 
 Array = np.ndarray
 
 
-# --------------------------------------------------------------------- generated core
+# --------------------------------------------------------------------- series and steps
 
 
-def _source(order: int, with_c: bool) -> str:
-    """Python source of the coefficient and step functions of ``order`` (``C`` or not)."""
-    args = "x0, v0, s0, c0, A, B, C" if with_c else "x0, v0, s0, c0, A, B"
-    body = []
-    body.append("    x1 = v0")
-    body.append("    x2 = (A + B * s0 + C * c0) / 2.0" if with_c else "    x2 = (A + B * s0) / 2.0")
-    body.append("    y1 = v0")
-    body.append("    y2 = 2.0 * x2")
-    for k in range(1, order - 1):
-        ts = " + ".join(f"y{j} * c{k - j}" for j in range(1, k + 1))
-        tc = " + ".join(f"y{j} * s{k - j}" for j in range(1, k + 1))
-        if k == 1:
-            body.append(f"    s1 = {ts}")
-            body.append(f"    c1 = -({tc})")
-        else:
-            body.append(f"    s{k} = ({ts}) / {float(k)!r}")
-            body.append(f"    c{k} = -({tc}) / {float(k)!r}")
-        denominator = float((k + 1) * (k + 2))
-        if with_c:
-            body.append(f"    x{k + 2} = (B * s{k} + C * c{k}) / {denominator!r}")
-        else:
-            body.append(f"    x{k + 2} = B * s{k} / {denominator!r}")
-        body.append(f"    y{k + 2} = {float(k + 2)!r} * x{k + 2}")
-    xs = ", ".join(f"x{k}" for k in range(order + 1))
-    coefficients = [f"def coefficients({args}):", *body, f"    return [{xs}]"]
-    x_h = f"x{order}"
-    for k in range(order - 1, -1, -1):
-        x_h = f"({x_h}) * h + x{k}"
-    v_h = f"y{order}"
-    for k in range(order - 1, 0, -1):
-        v_h = f"({v_h}) * h + y{k}"
-    step = [f"def step({args}, h):", *body, f"    return {x_h}, {v_h}"]
-    return "\n".join(coefficients) + "\n\n\n" + "\n".join(step) + "\n"
+@njit(cache=True, error_model="numpy")
+def _series(x0, v0, a, b, c, xs, vs, sn, cs):
+    """The Taylor coefficients of ``x'' = a + b sin x + c cos x`` (module docstring).
+
+    Writes ``xs[k] = x_k`` (``k = 0..K``, rad/s^k) and ``vs[k] = (k + 1) x_{k+1}``
+    (``k = 0..K-1``: the coefficients of ``x'``); ``sn``, ``cs`` (``K - 1`` long) receive
+    ``s_k``, ``c_k``. ``x0`` [rad], ``v0`` [rad/s], ``a`` [rad/s^2], ``b``, ``c`` [1/s^2].
+    """
+    sn[0] = math.sin(x0)
+    cs[0] = math.cos(x0)
+    xs[0] = x0
+    xs[1] = v0
+    xs[2] = (a + b * sn[0] + c * cs[0]) / 2.0
+    vs[0] = v0
+    vs[1] = 2.0 * xs[2]
+    for k in range(1, ORDER - 1):
+        ts = vs[0] * cs[k - 1]
+        tc = vs[0] * sn[k - 1]
+        for j in range(2, k + 1):
+            ts = ts + vs[j - 1] * cs[k - j]
+            tc = tc + vs[j - 1] * sn[k - j]
+        sn[k] = ts / k
+        cs[k] = -tc / k
+        xs[k + 2] = (b * sn[k] + c * cs[k]) / ((k + 1) * (k + 2))
+        vs[k + 1] = (k + 2) * xs[k + 2]
 
 
-def _compile(order: int, with_c: bool) -> tuple[Callable[..., Any], Callable[..., Any], str]:
-    source = _source(order, with_c)
-    namespace: dict[str, Any] = {}
-    exec(compile(source, f"<taylor order {order}{' with C' if with_c else ''}>", "exec"), namespace)
-    return namespace["coefficients"], namespace["step"], source
-
-
-coefficients_abc, step_abc, _SOURCE_ABC = _compile(ORDER, True)
-coefficients_ab, step_ab, _SOURCE_AB = _compile(ORDER, False)
-coefficients_abc.__doc__ = """Coefficients ``[x_0, ..., x_K]`` of ``x'' = A + B sin x + C cos x``.
-
-Args: ``x0`` [rad], ``v0`` [rad/s], ``s0 = sin x0``, ``c0 = cos x0``, ``A`` [rad/s^2],
-``B``, ``C`` [1/s^2]; floats or arrays of one shape. ``x_k`` is in rad/s^k.
-"""
-step_abc.__doc__ = """``(x(h), x'(h))`` of the order-K Taylor polynomial (see ``coefficients_abc``).
-
-The same arithmetic as ``horner(coefficients_abc(...), h)`` and
-``horner(velocity_coefficients(...), h)``, fused for speed; ``h`` in s.
-"""
-coefficients_ab.__doc__ = "``coefficients_abc`` with ``C = 0`` (the pendulum)."
-step_ab.__doc__ = "``step_abc`` with ``C = 0`` (the pendulum)."
-
-
-def horner(coefficients: Sequence[Any], tau: Any) -> Any:
-    """Value at ``tau`` of the polynomial ``sum_k coefficients[k] tau^k`` (Horner's scheme)."""
-    r = coefficients[-1]
-    for a in coefficients[-2::-1]:
-        r = r * tau + a
+@njit(cache=True, error_model="numpy")
+def _horner(p, n, tau):
+    """``sum_{k<n} p[k] tau^k`` by Horner's scheme."""
+    r = p[n - 1]
+    for k in range(n - 2, -1, -1):
+        r = r * tau + p[k]
     return r
 
 
-def velocity_coefficients(xs: Sequence[Any]) -> list[Any]:
-    """Coefficients ``[k x_k]`` (``k = 1..K``) of ``x'(tau)``, as the generated code forms them."""
-    return [xs[1]] + [float(k) * xs[k] for k in range(2, len(xs))]
+@njit(cache=True, error_model="numpy")
+def _work():
+    """Scratch of one flow: rows ``x_k``, ``k x_k``, ``s_k``, ``c_k`` and two event polynomials."""
+    return np.empty((6, ORDER + 1))
 
 
-def _derivative(gs: Sequence[Any]) -> list[Any]:
-    return [float(k) * gs[k] for k in range(1, len(gs))]
+@njit(cache=True, error_model="numpy")
+def step(x0, v0, a, b, c, h):
+    """``(x(h), x'(h))`` of the order-:data:`ORDER` Taylor polynomial from ``(x0, v0)``.
 
-
-def step_scale(A: Any, B: Any, C: Any) -> Any:
-    """The rate ``sqrt(|A| + sqrt(B^2 + C^2))`` [1/s] of the sub-step bound, floored."""
-    if isinstance(B, float):
-        return max(math.sqrt(abs(A) + math.sqrt(B * B + C * C)), _MIN_SCALE)
-    return np.maximum(np.sqrt(abs(A) + np.sqrt(B * B + C * C)), _MIN_SCALE)
-
-
-def _pendulum_scale(A: Any, B: Any) -> Any:
-    """:func:`step_scale` with ``C = 0``: ``sqrt(|A| + |B|)``, floored."""
-    if isinstance(B, float):
-        return max(math.sqrt(abs(A) + abs(B)), _MIN_SCALE)
-    return np.maximum(np.sqrt(abs(A) + abs(B)), _MIN_SCALE)
-
-
-# --------------------------------------------------------------------- sine and cosine
-
-
-def _probe_numpy_trig() -> bool:
-    """Whether ``np.sin``/``np.cos`` agree with ``math.sin``/``math.cos`` on a probe set."""
-    rng = np.random.default_rng(20240601)
-    x = np.concatenate(
-        [rng.uniform(-w, w, 512) for w in (1e-6, 1.0, 4.0, 100.0, 1e4)] + [np.zeros(1)]
-    )
-    values = x.tolist()
-    return bool(
-        np.array_equal(np.sin(x), np.array([math.sin(v) for v in values]))
-        and np.array_equal(np.cos(x), np.array([math.cos(v) for v in values]))
-    )
-
-
-NUMPY_TRIG_IS_MATH = _probe_numpy_trig()
-
-
-def vsin(x: Array) -> Array:
-    """Element-wise sine that matches ``math.sin`` to the bit (``np.sin`` where it does)."""
-    if NUMPY_TRIG_IS_MATH:
-        return np.sin(x)
-    return np.array([math.sin(v) for v in x.tolist()], dtype=np.float64)  # pragma: no cover
-
-
-def vcos(x: Array) -> Array:
-    """Element-wise cosine that matches ``math.cos`` to the bit (``np.cos`` where it does)."""
-    if NUMPY_TRIG_IS_MATH:
-        return np.cos(x)
-    return np.array([math.cos(v) for v in x.tolist()], dtype=np.float64)  # pragma: no cover
-
-
-# --------------------------------------------------------------------- root finding
-
-
-def root(gs: Sequence[float], lo: float, hi: float, g_lo: float, g_hi: float) -> float:
-    """A root in ``[lo, hi]`` of the polynomial ``gs`` with ``G(lo) > 0 >= G(hi)``.
-
-    Newton's method from the secant point, a step that leaves the bracket (or a zero
-    derivative) replaced by bisection; the bracket shrinks to each iterate by the sign of
-    ``G`` there. It stops at the first step shorter than :data:`ROOT_TOLERANCE` times the
-    initial bracket (the iterate after that step is returned) or after
-    :data:`NEWTON_ITERATIONS` iterations.
-
-    Args:
-        gs: Polynomial coefficients (floats), lowest order first.
-        lo: Left end of the bracket, ``G(lo) > 0``.
-        hi: Right end of the bracket, ``G(hi) <= 0``.
-        g_lo: ``G(lo)``.
-        g_hi: ``G(hi)``.
-
-    Returns:
-        The root ``tau`` (in the units of ``lo``, ``hi``).
+    The series of :func:`_series` summed at ``h`` [s] by Horner's scheme, as the flows do.
     """
-    ds = _derivative(gs)
-    tol = ROOT_TOLERANCE * (hi - lo)
-    tau = lo + (hi - lo) * (g_lo / (g_lo - g_hi))
-    for _ in range(NEWTON_ITERATIONS):
-        g = horner(gs, tau)
-        d = horner(ds, tau)
-        if g > 0.0:
-            lo = tau
-        else:
-            hi = tau
-        new = tau - g / d if d != 0.0 else math.nan
-        if not (lo <= new and new <= hi):
-            new = 0.5 * (lo + hi)
-        if abs(new - tau) <= tol:
-            return new
-        tau = new
-    return tau
+    w = _work()
+    _series(x0, v0, a, b, c, w[0], w[1], w[2], w[3])
+    return _horner(w[0], ORDER + 1, h), _horner(w[1], ORDER, h)
 
 
-def root_vector(gs: Sequence[Array], lo: Array, hi: Array, g_lo: Array, g_hi: Array) -> Array:
-    """:func:`root` on arrays, element by element with the same arithmetic.
-
-    An element that meets the stopping rule keeps its result while the others iterate on.
-    """
-    ds = [*_derivative(gs), np.zeros_like(lo)]
-    both = np.array([[g, d] for g, d in zip(gs, ds, strict=True)])  # (K + 1, 2, n)
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        tol = ROOT_TOLERANCE * (hi - lo)
-        tau = lo + (hi - lo) * (g_lo / (g_lo - g_hi))
-        done = np.zeros(tau.shape, dtype=np.bool_)
-        result = tau
-        for _ in range(NEWTON_ITERATIONS):
-            g, d = horner(both, tau)
-            positive = g > 0.0
-            lo = np.where(positive, tau, lo)
-            hi = np.where(positive, hi, tau)
-            new = tau - g / d
-            inside = (lo <= new) & (new <= hi)
-            new = np.where(inside, new, 0.5 * (lo + hi))
-            finish = ~done & (abs(new - tau) <= tol)
-            result = np.where(finish, new, result)
-            done |= finish
-            if done.all():
-                return result
-            tau = np.where(done, tau, new)
-    return np.where(done, result, tau)
-
-
-# --------------------------------------------------------------------- scalar flows
-
-
-def _substep(t: float, t1: float, scale: float, speed: float) -> tuple[float, float]:
+@njit(cache=True, error_model="numpy")
+def _substep(t, t1, scale, speed):
     """The next sub-step ``h = THETA / max(lambda, |x'|)`` [s] from ``t``, and its end.
 
     The last sub-step of an interval ends on ``t1`` exactly.
@@ -299,27 +176,61 @@ def _substep(t: float, t1: float, scale: float, speed: float) -> tuple[float, fl
     return h, end
 
 
-def _substep_vector(t: Array, t1: Array, scale: Array, speed: Array) -> tuple[Array, Array]:
-    """:func:`_substep` on arrays: the same arithmetic, elementwise."""
-    h = THETA / np.where(scale > speed, scale, speed)
-    end = t + h
-    last = end >= t1
-    return np.where(last, t1 - t, h), np.where(last, t1, end)
+@njit(cache=True, error_model="numpy")
+def _scale(a, b, c):
+    """The rate ``lambda_0 = sqrt(|a| + sqrt(b^2 + c^2))`` [1/s] of the sub-step bound, floored."""
+    scale = math.sqrt(abs(a) + math.hypot(b, c))
+    return scale if scale > _MIN_SCALE else _MIN_SCALE
 
 
-def pendulum_flow(
-    y: float, y_dot: float, mode: int, accel: float, a0: float, t: float, t1: float
-) -> tuple[float, float, float, bool]:
+@njit(cache=True, error_model="numpy")
+def _root(g, n, lo, hi, g_lo, g_hi):
+    """A root in ``[lo, hi]`` of the polynomial ``g[:n]`` with ``G(lo) > 0 >= G(hi)``.
+
+    Newton's method from the secant point, a step that leaves the bracket (or a zero
+    derivative) replaced by bisection; the bracket shrinks to each iterate by the sign of
+    ``G`` there. It stops at the first step shorter than :data:`ROOT_TOLERANCE` times the
+    initial bracket (the iterate after that step is returned) or after
+    :data:`NEWTON_ITERATIONS` iterations. ``G`` and ``G'`` are summed together by Horner's
+    scheme (``G'`` from the coefficients ``k g_k``).
+    """
+    tol = ROOT_TOLERANCE * (hi - lo)
+    tau = lo + (hi - lo) * (g_lo / (g_lo - g_hi))
+    for _ in range(NEWTON_ITERATIONS):
+        val = g[n - 1]
+        der = (n - 1) * g[n - 1]
+        for k in range(n - 2, 0, -1):
+            val = val * tau + g[k]
+            der = der * tau + k * g[k]
+        val = val * tau + g[0]
+        if val > 0.0:
+            lo = tau
+        else:
+            hi = tau
+        new = tau - val / der if der != 0.0 else math.nan
+        if not (lo <= new and new <= hi):
+            new = 0.5 * (lo + hi)
+        if abs(new - tau) <= tol:
+            return new
+        tau = new
+    return tau
+
+
+# --------------------------------------------------------------------- flows
+
+
+@njit(cache=True, error_model="numpy")
+def pendulum_flow(y, y_dot, mode, accel, a0, t, t1):
     """Integrate the pendulum in slip mode ``mode`` from ``t`` to ``t1`` or to ``y' = 0``.
 
     ``y'' = accel - a0 sin y`` while ``mode y' > 0``; the event is the return of ``y'`` to
     zero (the slip direction's velocity leaves zero at a slip start, ``y' = 0`` then does
-    not count).
+    not count: ``m y'(tau) / tau`` is the event polynomial there).
 
     Args:
         y: Angle at ``t`` [rad].
         y_dot: Angular velocity at ``t`` [rad/s], ``mode y_dot >= 0``.
-        mode: Slip direction, ``+1`` or ``-1``.
+        mode: Slip direction, ``+1`` or ``-1`` (an integer).
         accel: Input plus kinetic friction ``u + F`` [rad/s^2].
         a0: Gravity term [1/s^2].
         t: Start time [s].
@@ -329,52 +240,34 @@ def pendulum_flow(
         ``(t, y, y_dot, event)``: the time reached [s] (``t1``, or the event instant), the
         state there, and whether ``y'`` returned to zero.
     """
-    sin, cos = math.sin, math.cos
-    b = -a0
-    scale = math.sqrt(abs(accel) + abs(b))  # _pendulum_scale, inlined
-    if scale < _MIN_SCALE:
-        scale = _MIN_SCALE
+    w = _work()
+    xs, vs, g = w[0], w[1], w[4]
     m = float(mode)
+    b = -a0
+    scale = _scale(accel, b, 0.0)
     for _ in range(MAX_SUBSTEPS):
         h, end = _substep(t, t1, scale, abs(y_dot))
-        s0 = sin(y)
-        c0 = cos(y)
-        if m * y_dot > 0.0:
-            y_h, v_h = step_ab(y, y_dot, s0, c0, accel, b, h)
-            if m * v_h > 0.0:
-                y, y_dot, t = y_h, v_h, end
-                if end == t1:
-                    return t, y, y_dot, False
-                continue
-        xs = coefficients_ab(y, y_dot, s0, c0, accel, b)
-        vs = velocity_coefficients(xs)
-        gs = [m * c for c in (vs if y_dot != 0.0 else vs[1:])]  # m y'(tau) [/ tau]
-        g_lo = gs[0]
-        g_hi = horner(gs, h)
-        if g_lo > 0.0 and g_hi > 0.0:  # a slip start that goes on
-            y, y_dot, t = horner(xs, h), horner(vs, h), end
+        _series(y, y_dot, accel, b, 0.0, xs, vs, w[2], w[3])
+        shift = 0 if y_dot != 0.0 else 1  # m y'(tau) [/ tau]
+        n = ORDER - shift
+        for k in range(n):
+            g[k] = m * vs[k + shift]
+        g_lo = g[0]
+        g_hi = _horner(g, n, h)
+        if g_lo > 0.0 and g_hi > 0.0:
+            y, y_dot, t = _horner(xs, ORDER + 1, h), _horner(vs, ORDER, h), end
             if end == t1:
                 return t, y, y_dot, False
             continue
-        tau = 0.0 if g_lo <= 0.0 else root(gs, 0.0, h, g_lo, g_hi)
+        tau = 0.0 if g_lo <= 0.0 else _root(g, n, 0.0, h, g_lo, g_hi)
         t_event = t + tau
-        return (t_event if t_event < end else end), horner(xs, tau), horner(vs, tau), True
-    raise RuntimeError(f"more than {MAX_SUBSTEPS} sub-steps in one integration")  # pragma: no cover
+        t_event = t_event if t_event < end else end
+        return t_event, _horner(xs, ORDER + 1, tau), _horner(vs, ORDER, tau), True
+    raise RuntimeError("more than MAX_SUBSTEPS sub-steps in one pendulum flow")
 
 
-EVENT_NONE, EVENT_IMPACT, EVENT_TIP = 0, 1, 2
-
-
-def block_flow(
-    theta: float,
-    theta_dot: float,
-    side: float,
-    alpha: float,
-    b: float,
-    c: float,
-    t: float,
-    t1: float,
-) -> tuple[float, float, float, int]:
+@njit(cache=True, error_model="numpy")
+def block_flow(theta, theta_dot, side, alpha, b, c, t, t1):
     """Integrate the block rocking on the corner of ``side`` from ``t`` to ``t1`` or an event.
 
     ``theta'' = b sin theta + c cos theta`` (see the module docstring for ``b``, ``c``);
@@ -385,7 +278,7 @@ def block_flow(
         theta: Tilt at ``t`` [rad], ``side theta >= 0``.
         theta_dot: Tilt rate at ``t`` [rad/s]; ``side theta_dot > 0`` where ``theta = 0``
             unless the block lifts off from rest (``theta_dot = 0``, ``side c > 0``).
-        side: ``+1`` (right corner) or ``-1``.
+        side: ``+1.0`` (right corner) or ``-1.0``.
         alpha: Slenderness angle [rad].
         b: ``p^2 (cos P - (u/g) sin P)`` [1/s^2], ``P = side alpha``.
         c: ``-p^2 (sin P + (u/g) cos P)`` [1/s^2].
@@ -396,39 +289,22 @@ def block_flow(
         ``(t, theta, theta_dot, event)``: the time reached [s], the state there and
         :data:`EVENT_NONE`, :data:`EVENT_IMPACT` or :data:`EVENT_TIP`.
     """
-    sin, cos = math.sin, math.cos
-    scale = step_scale(0.0, b, c)
+    w = _work()
+    xs, vs, g = w[0], w[1], w[4]
     s = side
+    scale = _scale(0.0, b, c)
     for _ in range(MAX_SUBSTEPS):
         h, end = _substep(t, t1, scale, abs(theta_dot))
-        s0 = sin(theta)
-        c0 = cos(theta)
-        if theta != 0.0:
-            x_h, v_h = step_abc(theta, theta_dot, s0, c0, 0.0, b, c, h)
-            sx_h = s * x_h
-            sv0 = s * theta_dot
-            sv_h = s * v_h
-            if (
-                sx_h > 0.0
-                and alpha - sx_h > 0.0
-                and not (sv0 < 0.0 and sv_h > 0.0)
-                and not (sv0 > 0.0 and sv_h < 0.0)
-            ):
-                theta, theta_dot, t = x_h, v_h, end
-                if end == t1:
-                    return t, theta, theta_dot, EVENT_NONE
-                continue
-        xs = coefficients_abc(theta, theta_dot, s0, c0, 0.0, b, c)
-        vs = velocity_coefficients(xs)
-        x_h = horner(xs, h)
-        v_h = horner(vs, h)
-        sxs = [s * a for a in xs]
-        if theta != 0.0:
-            gi = sxs
-            gi_h = s * x_h
-        else:  # leaving theta = 0: s theta / tau (or / tau^2 from rest) instead
-            gi = sxs[1:] if theta_dot != 0.0 else sxs[2:]
-            gi_h = horner(gi, h)
+        _series(theta, theta_dot, 0.0, b, c, xs, vs, w[2], w[3])
+        x_h = _horner(xs, ORDER + 1, h)
+        v_h = _horner(vs, ORDER, h)
+        # Impact polynomial s theta(tau), divided by tau (by tau^2 from rest) when the
+        # flow leaves theta = 0; it is kept in g until the tip-over one needs g.
+        shift = 0 if theta != 0.0 else (1 if theta_dot != 0.0 else 2)
+        n_i = ORDER + 1 - shift
+        for k in range(n_i):
+            g[k] = s * xs[k + shift]
+        gi_h = s * x_h if shift == 0 else _horner(g, n_i, h)
         gt_h = alpha - s * x_h
         hi_impact = h if gi_h <= 0.0 else -1.0
         hi_tip = h if gt_h <= 0.0 else -1.0
@@ -438,13 +314,15 @@ def block_flow(
         if (sv0 < 0.0 and sv_h > 0.0) or (sv0 > 0.0 and sv_h < 0.0):
             # The velocity changes sign: theta's extremum in the sub-step is its zero.
             q = -s if sv0 < 0.0 else s  # q theta' falls from > 0 to < 0
-            gv = [q * a for a in vs]
-            tau_v = root(gv, 0.0, h, gv[0], q * v_h)
-            x_v = horner(xs, tau_v)
-            if sv0 < 0.0 and hi_impact < 0.0 and s * x_v <= 0.0:
-                hi_impact, gi_hi = tau_v, s * x_v
-            if sv0 > 0.0 and hi_tip < 0.0 and alpha - s * x_v <= 0.0:
-                hi_tip, gt_hi = tau_v, alpha - s * x_v
+            gv = w[5]
+            for k in range(ORDER):
+                gv[k] = q * vs[k]
+            tau_v = _root(gv, ORDER, 0.0, h, gv[0], q * v_h)
+            sx_v = s * _horner(xs, ORDER + 1, tau_v)
+            if sv0 < 0.0 and hi_impact < 0.0 and sx_v <= 0.0:
+                hi_impact, gi_hi = tau_v, sx_v
+            if sv0 > 0.0 and hi_tip < 0.0 and alpha - sx_v <= 0.0:
+                hi_tip, gt_hi = tau_v, alpha - sx_v
         if hi_impact < 0.0 and hi_tip < 0.0:
             theta, theta_dot, t = x_h, v_h, end
             if end == t1:
@@ -452,18 +330,281 @@ def block_flow(
             continue
         event, tau = EVENT_NONE, math.inf
         if hi_impact >= 0.0:
-            event, tau = EVENT_IMPACT, root(gi, 0.0, hi_impact, gi[0], gi_hi)
+            event, tau = EVENT_IMPACT, _root(g, n_i, 0.0, hi_impact, g[0], gi_hi)
         if hi_tip >= 0.0:
-            gt = [alpha - sxs[0]] + [-a for a in sxs[1:]]
-            tau_tip = root(gt, 0.0, hi_tip, gt[0], gt_hi)
+            g[0] = alpha - s * xs[0]
+            for k in range(1, ORDER + 1):
+                g[k] = -(s * xs[k])
+            tau_tip = _root(g, ORDER + 1, 0.0, hi_tip, g[0], gt_hi)
             if tau_tip < tau:
                 event, tau = EVENT_TIP, tau_tip
         t_event = t + tau
-        return (t_event if t_event < end else end), horner(xs, tau), horner(vs, tau), event
-    raise RuntimeError(f"more than {MAX_SUBSTEPS} sub-steps in one integration")  # pragma: no cover
+        t_event = t_event if t_event < end else end
+        return t_event, _horner(xs, ORDER + 1, tau), _horner(vs, ORDER, tau), event
+    raise RuntimeError("more than MAX_SUBSTEPS sub-steps in one block flow")
 
 
-# --------------------------------------------------------------------- vectorised advance
+# --------------------------------------------------------------------- sample periods
+
+
+@njit(cache=True, error_model="numpy")
+def _push(events, count, t, kind, a, b, c, d):
+    """Write event ``count`` into ``events`` where it has room; the new count."""
+    if count < events.shape[0]:
+        row = events[count]
+        row[0] = t
+        row[1] = kind
+        row[2] = a
+        row[3] = b
+        row[4] = c
+        row[5] = d
+    return count + 1
+
+
+@njit(cache=True, error_model="numpy")
+def _slip(drive, c1, c2, exclude):
+    """Friction mode and force [rad/s^2] at rest under the net drive ``drive``.
+
+    The stick-slip rule of :func:`~impulsive_gym.envs.friction_pendulum.slip_mode`
+    (``exclude``: a slip direction not allowed, 0 none), with the static friction
+    ``-drive`` when stuck and the kinetic one ``-c1`` / ``+c2`` when slipping.
+    """
+    if drive - c1 > 0.0 and exclude != 1:
+        return 1, -c1
+    if drive + c2 < 0.0 and exclude != -1:
+        return -1, c2
+    return 0, -drive
+
+
+@njit(cache=True, error_model="numpy")
+def pendulum_period(y, y_dot, mode, friction, a0, c1, c2, u, t0, t1, events):
+    """Advance one friction pendulum over a sample period ``[t0, t1]`` (the seed's eq. 36).
+
+    A pendulum at rest at ``t0`` takes the mode the input ``u`` gives it by the stick-slip
+    rule; while it slips it follows :func:`pendulum_flow`, and at each return of ``y'`` to
+    zero the rule (excluding the direction that just ended) picks the next mode.
+
+    Args:
+        y: Angle [rad].
+        y_dot: Angular velocity [rad/s].
+        mode: Friction mode ``+1`` / ``0`` / ``-1`` (an integer).
+        friction: Friction force per unit inertia [rad/s^2].
+        a0: Gravity term [1/s^2].
+        c1: Friction level against positive motion [rad/s^2].
+        c2: Friction level against negative motion [rad/s^2].
+        u: Input held over the period [rad/s^2].
+        t0: Start of the period [s].
+        t1: End of the period [s].
+        events: Float buffer ``(capacity, EVENT_WIDTH)`` for the mode changes (see
+            :func:`pendulum_events`); those beyond its capacity are counted, not written.
+
+    Returns:
+        ``(y, y_dot, mode, friction, count)``: the state at ``t1`` and the number of mode
+        changes in the period.
+    """
+    count = 0
+    if y_dot == 0.0:  # at rest at the period start (stuck, or just reset): u decides
+        drive = u - a0 * math.sin(y)
+        new, f_new = _slip(drive, c1, c2, 0)
+        if new != mode:
+            kind = _BREAKAWAY if mode == 0 else (_STICK if new == 0 else _REVERSAL)
+            count = _push(events, count, t0, kind, y, 0.0, friction, f_new)
+            y_dot = 0.0
+        mode, friction = new, f_new
+    t = t0
+    for _ in range(MAX_EVENTS):
+        if mode == 0 or t >= t1:
+            return y, y_dot, mode, friction, count  # stuck: the drive is constant
+        accel = u + (-c1 if mode > 0 else c2)
+        t, y, v, hit = pendulum_flow(y, y_dot, mode, accel, a0, t, t1)
+        if not hit:
+            return y, v, mode, friction, count
+        # The slip direction that just ended has acceleration <= 0 here: exclude it.
+        new, f_new = _slip(u - a0 * math.sin(y), c1, c2, mode)
+        kind = _STICK if new == 0 else _REVERSAL
+        count = _push(events, count, t, kind, y, v, friction, f_new)
+        y_dot, mode, friction = 0.0, new, f_new
+    raise RuntimeError("more than MAX_EVENTS friction-mode changes in one sample period")
+
+
+@njit(cache=True, error_model="numpy")
+def block_period(theta, theta_dot, alpha, p, r, g, rest_speed, u, t0, t1, events):
+    """Advance one rocking block (Housner's model) over a sample period ``[t0, t1]``.
+
+    The flow on one side ``s`` of ``theta = 0`` follows :func:`block_flow` to the first of
+    its events; an impact scales ``theta'`` by ``r`` (and leaves the block at rest when the
+    rebound is below ``rest_speed``), a block at rest uplifts when
+    ``|u| > g tan(alpha)`` and the equation at ``theta = 0`` accelerates it away, and a
+    tip-over ends the period (the state frozen at ``|theta| = alpha``).
+
+    Args:
+        theta: Tilt [rad].
+        theta_dot: Tilt rate [rad/s].
+        alpha: Slenderness angle [rad].
+        p: Frequency parameter [rad/s].
+        r: Coefficient of restitution [-].
+        g: Gravitational acceleration [m/s^2].
+        rest_speed: Rest threshold [rad/s].
+        u: Ground acceleration held over the period [m/s^2].
+        t0: Start of the period [s].
+        t1: End of the period [s].
+        events: Float buffer ``(capacity, EVENT_WIDTH)`` for the events (see
+            :func:`block_events`); those beyond its capacity are counted, not written.
+
+    Returns:
+        ``(theta, theta_dot, tipped, count)``: the state at ``t1`` (at the tip-over
+        instant for a block that tips), whether it tipped and the number of events.
+    """
+    p2 = p * p
+    ug = u / g
+    count = 0
+    t = t0
+    for _ in range(MAX_EVENTS):
+        if t >= t1:
+            return theta, theta_dot, False, count
+        if theta == 0.0 and theta_dot == 0.0:
+            # At rest, flat: the equation at theta = 0+ (0-) gives
+            # theta'' = -p^2 cos(alpha) (tan(alpha) + u/g)  (resp. (u/g - tan(alpha))),
+            # so the block lifts to theta > 0 iff u < -g tan(alpha) and to theta < 0
+            # iff u > g tan(alpha); otherwise it stays down for the whole period.
+            if abs(u) <= g * math.tan(alpha):
+                return theta, theta_dot, False, count
+            side = 1.0 if u < 0.0 else -1.0
+            pivot = side * alpha
+            if side * -p2 * (math.sin(pivot) + ug * math.cos(pivot)) <= 0.0:
+                return theta, theta_dot, False, count  # above the threshold by rounding only
+            count = _push(events, count, t, _UPLIFT, theta, theta_dot, theta, theta_dot)
+        else:
+            side = math.copysign(1.0, theta if theta != 0.0 else theta_dot)
+        pivot = side * alpha
+        s_p, c_p = math.sin(pivot), math.cos(pivot)
+        b = p2 * (c_p - ug * s_p)
+        c = -p2 * (s_p + ug * c_p)
+        t, x, v, event = block_flow(theta, theta_dot, side, alpha, b, c, t, t1)
+        if event == EVENT_NONE:
+            theta, theta_dot = x, v
+        elif event == EVENT_IMPACT:  # theta back to 0: switch pivot corner
+            rebound = r * v
+            count = _push(events, count, t, _IMPACT, x, v, 0.0, rebound)
+            theta, theta_dot = 0.0, rebound
+            if abs(rebound) < rest_speed:
+                theta_dot = 0.0
+                count = _push(events, count, t, _REST, 0.0, rebound, 0.0, 0.0)
+        else:  # tip-over: |theta| reached alpha
+            theta, theta_dot = side * alpha, v
+            count = _push(events, count, t, _TIP, theta, v, theta, v)
+            return theta, theta_dot, True, count
+    raise RuntimeError("more than MAX_EVENTS events in one sample period")
+
+
+@njit(cache=True, error_model="numpy")
+def pendulum_rows(y, y_dot, mode, friction, a0, c1, c2, u, t0, t1, active, events, counts):
+    """:func:`pendulum_period` on each ``active`` row of ``(N,)`` arrays, in place.
+
+    ``events`` is ``(N, capacity, EVENT_WIDTH)``; ``counts[i]`` receives row ``i``'s count
+    (0 for an inactive row, whose state is left as it is).
+    """
+    for i in range(y.shape[0]):
+        if active[i]:
+            y[i], y_dot[i], mode[i], friction[i], counts[i] = pendulum_period(
+                y[i],
+                y_dot[i],
+                mode[i],
+                friction[i],
+                a0[i],
+                c1[i],
+                c2[i],
+                u[i],
+                t0[i],
+                t1[i],
+                events[i],
+            )
+        else:
+            counts[i] = 0
+
+
+@njit(cache=True, error_model="numpy")
+def block_rows(
+    theta, theta_dot, tipped, alpha, p, r, g, rest_speed, u, t0, t1, active, events, counts
+):
+    """:func:`block_period` on each ``active`` row not ``tipped`` of ``(N,)`` arrays, in place.
+
+    ``events`` is ``(N, capacity, EVENT_WIDTH)``; ``counts[i]`` receives row ``i``'s count
+    (0 for a row left as it is: inactive, or tipped over before the period).
+    """
+    for i in range(theta.shape[0]):
+        if active[i] and not tipped[i]:
+            theta[i], theta_dot[i], tipped[i], counts[i] = block_period(
+                theta[i],
+                theta_dot[i],
+                alpha[i],
+                p[i],
+                r[i],
+                g[i],
+                rest_speed[i],
+                u[i],
+                t0[i],
+                t1[i],
+                events[i],
+            )
+        else:
+            counts[i] = 0
+
+
+# --------------------------------------------------------------------- events
+
+
+def event_buffer(capacity: int = EVENT_CAPACITY, n: int | None = None) -> Array:
+    """An event buffer for :func:`pendulum_period` / :func:`block_period` (``n``: per row).
+
+    Args:
+        capacity: Events it holds (per row).
+        n: ``None`` for one env, else the number of rows of the row kernels' buffer.
+
+    Returns:
+        A float array of shape ``(capacity, EVENT_WIDTH)`` or ``(n, capacity, EVENT_WIDTH)``.
+    """
+    shape = (capacity, EVENT_WIDTH) if n is None else (n, capacity, EVENT_WIDTH)
+    return np.zeros(shape)
+
+
+def pendulum_events(events: Array, count: int) -> list[Event]:
+    """The first ``count`` rows of a pendulum event buffer as ``Event`` objects.
+
+    Kinds ``"breakaway"``, ``"reversal"`` and ``"stick"`` (all impulsive), with the states
+    ``{"y", "y_dot", "friction"}`` before and after (``y_dot`` 0 after).
+    """
+    return [
+        Event(
+            t,
+            PENDULUM_KINDS[int(kind)],
+            {"y": y, "y_dot": y_dot, "friction": f_before},
+            {"y": y, "y_dot": 0.0, "friction": f_after},
+            True,
+        )
+        for t, kind, y, y_dot, f_before, f_after in events[:count].tolist()
+    ]
+
+
+def block_events(events: Array, count: int) -> list[Event]:
+    """The first ``count`` rows of a block event buffer as ``Event`` objects.
+
+    Kinds ``"impact"`` (impulsive), ``"rest"``, ``"uplift"`` and ``"tip"`` (not), with the
+    states ``{"theta", "theta_dot"}`` before and after.
+    """
+    return [
+        Event(
+            t,
+            BLOCK_KINDS[int(kind)],
+            {"theta": a, "theta_dot": b},
+            {"theta": c, "theta_dot": d},
+            kind == _IMPACT,
+        )
+        for t, kind, a, b, c, d in events[:count].tolist()
+    ]
+
+
+# --------------------------------------------------------------------- vector helpers
 
 
 def _state(value: Any, n: int, dtype: type = np.float64) -> Array:
@@ -480,44 +621,32 @@ def _param(value: Any, n: int) -> Array:
     return np.full(n, float(a)) if a.ndim == 0 else np.array(np.broadcast_to(a, (n,)))
 
 
-def _rows(value: Any, rows: Array) -> Any:
-    """``value[rows]`` for an array of shape ``(N,)``, ``value`` itself for a scalar."""
-    a = np.asarray(value)
-    return a if a.ndim == 0 else a[rows]
+def _active(active: Any, n: int) -> Array:
+    """The ``(n,)`` bool mask of the rows to advance (``None``: all)."""
+    if active is None:
+        return np.ones(n, dtype=np.bool_)
+    return _state(active, n, np.bool_)
 
 
-def _on_rows(advance: Callable[..., tuple], active: Array, states: tuple, params: tuple) -> tuple:
-    """``advance`` on the ``active`` rows only; the other rows' states come back unchanged.
+def _run_rows(
+    kernel: Any, states: Callable[[], tuple[Array, ...]], params: tuple, active: Array
+) -> tuple[tuple[Array, ...], Array, Array]:
+    """Run a row kernel on fresh ``states()``; ``(states, events, counts)`` after it.
 
-    ``states`` are the ``(N,)`` state arrays (copies, written in place), ``params`` the
-    parameters (arrays or scalars); ``advance`` returns the new states and the events
-    ``(row, Event)`` of its rows, renumbered here to the full arrays'.
+    Where a row's events overflow the buffer, all rows are run again from fresh states
+    with a buffer that holds them (the kernels are deterministic: the same bits).
     """
-    rows = np.flatnonzero(active)
-    sub = advance(*(x[rows] for x in states), *(_rows(v, rows) for v in params))
-    for full, part in zip(states, sub[:-1], strict=True):
-        full[rows] = part
-    return (*states, [(int(rows[j]), e) for j, e in sub[-1]])
-
-
-def _slip_mode_vector(tau: Array, c1: Array, c2: Array, exclude: Any) -> Array:
-    """:func:`~impulsive_gym.envs.friction_pendulum.slip_mode` on arrays (``-1``/``0``/``+1``)."""
-    positive = (tau - c1 > 0.0) & (exclude != 1)
-    negative = (tau + c2 < 0.0) & (exclude != -1)
-    return np.where(positive, 1, np.where(negative, -1, 0))
-
-
-def _friction_vector(mode: Array, tau: Array, c1: Array, c2: Array) -> Array:
-    """Friction [rad/s^2] in ``mode`` under the net drive ``tau``: static ``-tau`` or kinetic."""
-    return np.where(mode == 0, -tau, np.where(mode > 0, -c1, c2))
-
-
-def _mode_change_kind(old: int, new: int) -> str:
-    if old == 0:
-        return "breakaway"
-    if new == 0:
-        return "stick"
-    return "reversal"
+    n = active.shape[0]
+    capacity = EVENT_CAPACITY
+    while True:
+        fresh = states()
+        events = event_buffer(capacity, n)
+        counts = np.zeros(n, dtype=np.int64)
+        kernel(*fresh, *params, active, events, counts)
+        most = int(counts.max()) if n else 0
+        if most <= capacity:
+            return fresh, events, counts
+        capacity = most
 
 
 def advance_pendulum(
@@ -535,12 +664,9 @@ def advance_pendulum(
 ) -> tuple[Array, Array, Array, Array, list[tuple[int, Event]]]:
     """Advance ``N`` friction pendulums over one sample period, each exactly as the single env.
 
-    The same stick-slip law and the same arithmetic as the single env's ``_advance``
-    (:class:`~impulsive_gym.envs.friction_pendulum.FrictionPendulumEnv`): a pendulum at
-    rest at ``t0`` takes the mode the new input gives it; each slipping one is integrated
-    sub-step by sub-step (one per pass of a loop that runs while any env has time left),
-    and every return of ``y'`` to zero is applied at its own instant by the stick-slip
-    rule, excluding the direction that just ended.
+    Each row runs :func:`pendulum_period`, the kernel the single env
+    (:class:`~impulsive_gym.envs.friction_pendulum.FrictionPendulumEnv`) calls, so every
+    row is the single env to the bit.
 
     Args:
         y: Angles [rad], shape ``(N,)``.
@@ -563,86 +689,19 @@ def advance_pendulum(
         before/after dicts ``{"y", "y_dot", "friction"}`` of the single env), in time order
         for each env.
     """
-    y = np.array(y, dtype=np.float64)
-    n = y.shape[0]
-    y_dot = _state(y_dot, n)
-    mode = _state(mode, n, np.int64)
-    friction = _state(friction, n)
-    if active is not None:
-        return _on_rows(
-            advance_pendulum, active, (y, y_dot, mode, friction), (a0, c1, c2, u, t0, t1)
-        )
-    a0, c1, c2, u = (_param(v, n) for v in (a0, c1, c2, u))
-    t, t1 = _state(t0, n), _param(t1, n)
-    events: list[tuple[int, Event]] = []
+    n = np.shape(y)[0]
 
-    # At rest at the period start (stuck, or just reset): the new input decides.
-    i = np.flatnonzero(y_dot == 0.0)
-    if i.size:
-        drive = u[i] - a0[i] * vsin(y[i])
-        new = _slip_mode_vector(drive, c1[i], c2[i], 0)
-        f_new = _friction_vector(new, drive, c1[i], c2[i])
-        for j in np.flatnonzero(new != mode[i]).tolist():
-            k = int(i[j])
-            before = {"y": float(y[k]), "y_dot": 0.0, "friction": float(friction[k])}
-            after = {"y": float(y[k]), "y_dot": 0.0, "friction": float(f_new[j])}
-            kind = _mode_change_kind(int(mode[k]), int(new[j]))
-            events.append((k, Event(float(t[k]), kind, before, after, True)))
-        mode[i] = new
-        friction[i] = f_new
+    def states() -> tuple[Array, ...]:
+        return _state(y, n), _state(y_dot, n), _state(mode, n, np.int64), _state(friction, n)
 
-    for _ in range(MAX_SUBSTEPS):
-        i = np.flatnonzero((mode != 0) & (t < t1))
-        if not i.size:
-            break
-        x, v, m, ti, t1i = y[i], y_dot[i], mode[i].astype(np.float64), t[i], t1[i]
-        accel = u[i] + np.where(m > 0.0, -c1[i], c2[i])
-        b = -a0[i]
-        h, end = _substep_vector(ti, t1i, _pendulum_scale(accel, b), abs(v))
-        xs = coefficients_ab(x, v, vsin(x), vcos(x), accel, b)
-        vs = velocity_coefficients(xs)
-        x_h, v_h = horner(xs, h), horner(vs, h)
-        # m y'(tau), divided by tau at a slip start (y' = 0 there).
-        start = v == 0.0
-        if start.any():
-            shifted = [*vs[1:], np.zeros_like(v)]
-            gs = [m * np.where(start, a, b_) for a, b_ in zip(shifted, vs, strict=True)]
-            g_hi = np.where(start, horner(gs, h), m * v_h)
-        else:
-            gs = [m * a for a in vs]
-            g_hi = m * v_h  # = horner(gs, h): a sign change commutes with rounding
-        g_lo = gs[0]
-        hit = (g_lo <= 0.0) | (g_hi <= 0.0)
-        go = ~hit
-        y[i[go]], y_dot[i[go]], t[i[go]] = x_h[go], v_h[go], end[go]
-        if not hit.any():
-            continue
-        e = np.flatnonzero(hit)
-        tau = np.zeros(e.size)
-        need = g_lo[e] > 0.0
-        if need.any():
-            en = e[need]
-            tau[need] = root_vector(
-                [g[en] for g in gs], np.zeros(en.size), h[en], g_lo[en], g_hi[en]
-            )
-        x_e = horner([a[e] for a in xs], tau)
-        v_e = horner([a[e] for a in vs], tau)
-        t_e = ti[e] + tau
-        t_e = np.where(t_e < end[e], t_e, end[e])
-        k = i[e]
-        drive = u[k] - a0[k] * vsin(x_e)
-        new = _slip_mode_vector(drive, c1[k], c2[k], mode[k])
-        f_new = _friction_vector(new, drive, c1[k], c2[k])
-        for j, kk in enumerate(k.tolist()):
-            before = {"y": float(x_e[j]), "y_dot": float(v_e[j]), "friction": float(friction[kk])}
-            after = {"y": float(x_e[j]), "y_dot": 0.0, "friction": float(f_new[j])}
-            kind = _mode_change_kind(int(mode[kk]), int(new[j]))
-            events.append((kk, Event(float(t_e[j]), kind, before, after, True)))
-        y[k], y_dot[k], t[k] = x_e, 0.0, t_e
-        mode[k], friction[k] = new, f_new
-    else:  # pragma: no cover - every pass advances each env by a sub-step or an event
-        raise RuntimeError(f"more than {MAX_SUBSTEPS} passes in one sample period")
-    return y, y_dot, mode, friction, events
+    params = tuple(_param(v, n) for v in (a0, c1, c2, u, t0, t1))
+    out, events, counts = _run_rows(pendulum_rows, states, params, _active(active, n))
+    pairs = [
+        (i, e)
+        for i in np.flatnonzero(counts).tolist()
+        for e in pendulum_events(events[i], counts[i])
+    ]
+    return (*out, pairs)
 
 
 def advance_block(
@@ -661,10 +720,9 @@ def advance_block(
 ) -> tuple[Array, Array, Array, list[tuple[int, Event]]]:
     """Advance ``N`` rocking blocks over one sample period, each exactly as the single env.
 
-    The same impact, rest, uplift and tip-over rules and the same arithmetic as the single
-    env's ``_advance`` (:class:`~impulsive_gym.envs.rocking_block.RockingBlockEnv`), one
-    sub-step per env per pass of a loop that runs while any env has time left, every
-    event applied at its own instant.
+    Each row runs :func:`block_period`, the kernel the single env
+    (:class:`~impulsive_gym.envs.rocking_block.RockingBlockEnv`) calls, so every row is
+    the single env to the bit.
 
     Args:
         theta: Tilts [rad], shape ``(N,)``.
@@ -689,134 +747,14 @@ def advance_block(
         ``"tip"``, not impulsive) and ``{"theta", "theta_dot"}`` dicts, in time order for
         each env.
     """
-    theta = np.array(theta, dtype=np.float64)
-    n = theta.shape[0]
-    theta_dot = _state(theta_dot, n)
-    tipped = _state(tipped, n, np.bool_)
-    if active is not None:
-        params = (alpha, p, r, g, rest_speed, u, t0, t1)
-        return _on_rows(advance_block, active, (theta, theta_dot, tipped), params)
-    alpha, p, r, g, rest_speed, u = (_param(v, n) for v in (alpha, p, r, g, rest_speed, u))
-    t, t1 = _state(t0, n), _param(t1, n)
-    p2 = p * p
-    ug = u / g
-    parked = np.zeros(n, dtype=np.bool_)  # at rest and staying down for the period
-    events: list[tuple[int, Event]] = []
+    n = np.shape(theta)[0]
 
-    for _ in range(MAX_SUBSTEPS):
-        i = np.flatnonzero(~tipped & ~parked & (t < t1))
-        if not i.size:
-            break
-        th, v = theta[i], theta_dot[i]
-        side = np.copysign(1.0, np.where(th != 0.0, th, v))
-        rest = (th == 0.0) & (v == 0.0)
-        if rest.any():
-            j = np.flatnonzero(rest)
-            k = i[j]
-            threshold = g[k] * np.array([math.tan(a) for a in alpha[k].tolist()])
-            s_up = np.where(u[k] < 0.0, 1.0, -1.0)
-            pivot = s_up * alpha[k]
-            lift = (abs(u[k]) > threshold) & (
-                s_up * -p2[k] * (vsin(pivot) + ug[k] * vcos(pivot)) > 0.0
-            )
-            parked[k[~lift]] = True
-            for kk in k[lift].tolist():
-                state = {"theta": float(theta[kk]), "theta_dot": float(theta_dot[kk])}
-                events.append((kk, Event(float(t[kk]), "uplift", state, dict(state), False)))
-            side[j] = s_up
-            keep = ~rest
-            keep[j[lift]] = True
-            i, th, v, side = i[keep], th[keep], v[keep], side[keep]
-            if not i.size:
-                continue
-        ti, t1i, a = t[i], t1[i], alpha[i]
-        pivot = side * a
-        s_p, c_p = vsin(pivot), vcos(pivot)
-        b = p2[i] * (c_p - ug[i] * s_p)
-        c = -p2[i] * (s_p + ug[i] * c_p)
-        h, end = _substep_vector(ti, t1i, step_scale(0.0, b, c), abs(v))
-        xs = coefficients_abc(th, v, vsin(th), vcos(th), 0.0, b, c)
-        vs = velocity_coefficients(xs)
-        x_h, v_h = horner(xs, h), horner(vs, h)
-        s = side
-        sxs = [s * q for q in xs]
-        leave = th == 0.0
-        if leave.any():
-            zero = np.zeros_like(th)
-            from_rest = leave & (v == 0.0)
-            once = [*sxs[1:], zero]
-            twice = [*sxs[2:], zero, zero]
-            gi = [
-                np.where(from_rest, q2, np.where(leave, q1, q0))
-                for q0, q1, q2 in zip(sxs, once, twice, strict=True)
-            ]
-            gi_h = np.where(leave, horner(gi, h), s * x_h)
-        else:
-            gi, gi_h = sxs, s * x_h
-        gt_h = a - s * x_h
-        hi_impact = np.where(gi_h <= 0.0, h, -1.0)
-        hi_tip = np.where(gt_h <= 0.0, h, -1.0)
-        gi_hi, gt_hi = gi_h, gt_h
-        sv0, sv_h = s * v, s * v_h
-        falling_min = (sv0 < 0.0) & (sv_h > 0.0)
-        rising_max = (sv0 > 0.0) & (sv_h < 0.0)
-        turn = np.flatnonzero(falling_min | rising_max)
-        if turn.size:
-            q = np.where(sv0[turn] < 0.0, -s[turn], s[turn])
-            gv = [q * w[turn] for w in vs]
-            tau_v = root_vector(gv, np.zeros(turn.size), h[turn], gv[0], q * v_h[turn])
-            sx_v = s[turn] * horner([w[turn] for w in xs], tau_v)
-            touch = falling_min[turn] & (hi_impact[turn] < 0.0) & (sx_v <= 0.0)
-            hi_impact[turn[touch]], gi_hi[turn[touch]] = tau_v[touch], sx_v[touch]
-            g_v = a[turn] - sx_v
-            touch = rising_max[turn] & (hi_tip[turn] < 0.0) & (g_v <= 0.0)
-            hi_tip[turn[touch]], gt_hi[turn[touch]] = tau_v[touch], g_v[touch]
-        hit = (hi_impact >= 0.0) | (hi_tip >= 0.0)
-        go = ~hit
-        theta[i[go]], theta_dot[i[go]], t[i[go]] = x_h[go], v_h[go], end[go]
-        if not hit.any():
-            continue
-        e = np.flatnonzero(hit)
-        tau = np.full(e.size, np.inf)
-        kind = np.zeros(e.size, dtype=np.int64)
-        imp = np.flatnonzero(hi_impact[e] >= 0.0)
-        if imp.size:
-            w = e[imp]
-            tau[imp] = root_vector(
-                [q[w] for q in gi], np.zeros(w.size), hi_impact[w], gi[0][w], gi_hi[w]
-            )
-            kind[imp] = EVENT_IMPACT
-        tip = np.flatnonzero(hi_tip[e] >= 0.0)
-        if tip.size:
-            w = e[tip]
-            gt = [a[w] - sxs[0][w]] + [-q[w] for q in sxs[1:]]
-            tau_tip = root_vector(gt, np.zeros(w.size), hi_tip[w], gt[0], gt_hi[w])
-            earlier = tau_tip < tau[tip]
-            tau[tip[earlier]] = tau_tip[earlier]
-            kind[tip[earlier]] = EVENT_TIP
-        x_e = horner([q[e] for q in xs], tau)
-        v_e = horner([q[e] for q in vs], tau)
-        t_e = ti[e] + tau
-        t_e = np.where(t_e < end[e], t_e, end[e])
-        k = i[e]
-        t[k] = t_e
-        for j, kk in enumerate(k.tolist()):
-            te, xe, ve = float(t_e[j]), float(x_e[j]), float(v_e[j])
-            if kind[j] == EVENT_IMPACT:
-                rebound = float(r[kk]) * ve
-                before = {"theta": xe, "theta_dot": ve}
-                bounced = {"theta": 0.0, "theta_dot": rebound}
-                events.append((kk, Event(te, "impact", before, bounced, True)))
-                theta[kk], theta_dot[kk] = 0.0, rebound
-                if abs(rebound) < rest_speed[kk]:
-                    theta_dot[kk] = 0.0
-                    flat = {"theta": 0.0, "theta_dot": 0.0}
-                    events.append((kk, Event(te, "rest", dict(bounced), flat, False)))
-            else:
-                theta[kk], theta_dot[kk] = float(s[e[j]]) * float(a[e[j]]), ve
-                state = {"theta": float(theta[kk]), "theta_dot": ve}
-                events.append((kk, Event(te, "tip", state, dict(state), False)))
-                tipped[kk] = True
-    else:  # pragma: no cover - every pass advances each env by a sub-step or an event
-        raise RuntimeError(f"more than {MAX_SUBSTEPS} passes in one sample period")
-    return theta, theta_dot, tipped, events
+    def states() -> tuple[Array, ...]:
+        return _state(theta, n), _state(theta_dot, n), _state(tipped, n, np.bool_)
+
+    params = tuple(_param(v, n) for v in (alpha, p, r, g, rest_speed, u, t0, t1))
+    out, events, counts = _run_rows(block_rows, states, params, _active(active, n))
+    pairs = [
+        (i, e) for i in np.flatnonzero(counts).tolist() for e in block_events(events[i], counts[i])
+    ]
+    return (*out, pairs)

@@ -6,10 +6,8 @@ import dataclasses
 import math
 from typing import Any, ClassVar
 
-from ._taylor import pendulum_flow
+from ._taylor import event_buffer, pendulum_events, pendulum_period
 from .base import ForcedPlantEnv, PlantParams, real_value
-
-MAX_MODE_CHANGES_PER_STEP = 100_000  # safety net; a sample period holds a handful at most
 
 
 @dataclasses.dataclass(frozen=True)
@@ -194,6 +192,7 @@ class FrictionPendulumEnv(ForcedPlantEnv):
         self.y_dot = 0.0  # angular velocity [rad/s]
         self.mode = 0  # +1 slip positive, 0 stuck, -1 slip negative
         self.friction = 0.0  # friction force per unit inertia [rad/s^2]
+        self._event_buffer = event_buffer()  # the mode changes of a step, from its kernel
 
     # ------------------------------------------------------------------ simulation
 
@@ -226,13 +225,6 @@ class FrictionPendulumEnv(ForcedPlantEnv):
             return -self._tau(u)  # static friction balancing the drive
         return kinetic_friction(self.params, mode)
 
-    def _snapshot(self, y_dot: float | None = None) -> dict[str, float]:
-        return {
-            "y": self.y,
-            "y_dot": self.y_dot if y_dot is None else float(y_dot),
-            "friction": self.friction,
-        }
-
     model_name = "friction-pendulum"
 
     def estimands(self) -> dict[str, float]:
@@ -250,48 +242,35 @@ class FrictionPendulumEnv(ForcedPlantEnv):
     def _true_output(self) -> float:
         return self.y
 
-    def _set_mode(self, t: float, new_mode: int, u: float, y_dot_before: float) -> None:
-        """Switch the friction mode at rest (``y' = 0``) and record the event."""
-        before = self._snapshot(y_dot_before)
-        old_mode = self.mode
-        self.y_dot = 0.0
-        self.mode = new_mode
-        self.friction = self._friction(new_mode, u)
-        if old_mode == 0:
-            kind = "breakaway"
-        elif new_mode == 0:
-            kind = "stick"
-        else:
-            kind = "reversal"
-        self._record(t, kind, before, self._snapshot(), impulsive=True)
-
     def _advance(self, u: float, t0: float, t1: float) -> tuple[float, bool]:
+        """Simulate exactly over ``[t0, t1]`` with the input ``u`` held.
+
+        One call of :func:`~impulsive_gym.envs._taylor.pendulum_period` (the kernel that
+        the vector env runs on each copy): the stick-slip rule at the start, the Taylor
+        flow of each slip and every mode change at its own instant.
+        """
         p = self.params
-        if self.y_dot == 0.0:
-            # At rest at a step start (stuck, or just reset): the new input decides.
-            new_mode = slip_mode(p, self._tau(u))
-            if new_mode != self.mode:
-                self._set_mode(t0, new_mode, u, 0.0)
-            else:
-                self.friction = self._friction(self.mode, u)
-        t = t0
-        for _ in range(MAX_MODE_CHANGES_PER_STEP):
-            if self.mode == 0 or t >= t1:
-                break  # stuck: tau is constant until the next step start
-            mode = self.mode
-            # y' leaves zero in the slip direction; the event is its return to zero.
-            t, self.y, y_dot, hit = pendulum_flow(
-                self.y, self.y_dot, mode, u + kinetic_friction(p, mode), p.a0, t, t1
+        while True:
+            y, y_dot, mode, friction, n = pendulum_period(
+                self.y,
+                self.y_dot,
+                self.mode,
+                self.friction,
+                p.a0,
+                p.c1,
+                p.c2,
+                u,
+                t0,
+                t1,
+                self._event_buffer,
             )
-            if not hit:
-                self.y_dot = y_dot
+            if n <= len(self._event_buffer):
                 break
-            # The slip direction that just ended has acceleration <= 0 here: exclude it.
-            self._set_mode(t, slip_mode(p, self._tau(u), exclude=mode), u, y_dot)
-        else:  # pragma: no cover - the rule forbids zero-length loops
-            raise RuntimeError(
-                f"more than {MAX_MODE_CHANGES_PER_STEP} friction-mode changes in one step at t={t0}"
-            )
+            self._event_buffer = event_buffer(n)  # more changes than it held: run again
+        if n:
+            for event in pendulum_events(self._event_buffer, n):
+                self._record(*event)
+        self.y, self.y_dot, self.mode, self.friction = y, y_dot, mode, friction
         return self._reward(u), False
 
     def _reward(self, u: float) -> float:

@@ -12,12 +12,8 @@ import dataclasses
 import math
 from typing import Any, ClassVar
 
-from ._taylor import EVENT_IMPACT, EVENT_NONE, block_flow
+from ._taylor import block_events, block_period, event_buffer
 from .base import ForcedPlantEnv, PlantParams, real_value
-
-# Safety net against an event loop that does not advance (it cannot happen with
-# ``rest_speed > 0``; a bug would otherwise hang the caller).
-_MAX_EVENTS_PER_STEP = 100_000
 
 
 def housner_restitution(alpha: float) -> float:
@@ -257,6 +253,7 @@ class RockingBlockEnv(ForcedPlantEnv):
         self.theta = 0.0
         self.theta_dot = 0.0
         self.tipped = False
+        self._event_buffer = event_buffer()  # the events of a step, from its kernel
 
     # ------------------------------------------------------------------ state
 
@@ -312,61 +309,39 @@ class RockingBlockEnv(ForcedPlantEnv):
     def _advance(self, u: float, t0: float, t1: float) -> tuple[float, bool]:
         """Simulate exactly over ``[t0, t1]`` with the ground acceleration ``u`` held.
 
-        The flow on one side ``s`` of ``theta = 0`` is integrated by its Taylor series
-        (:meth:`_flow`) to the first of two events, the return to ``theta = 0`` (an
-        impact) and ``|theta| = alpha`` (tip-over); the impact law, the rest rule and the
-        uplift rule are applied at their instants and the integration restarts.
+        One call of :func:`~impulsive_gym.envs._taylor.block_period` (the kernel that the
+        vector env runs on each copy): the flow on one side ``s`` of ``theta = 0`` is
+        integrated by its Taylor series to the first of two events, the return to
+        ``theta = 0`` (an impact) and ``|theta| = alpha`` (tip-over); the impact law, the
+        rest rule and the uplift rule are applied at their instants and the integration
+        restarts.
         """
         if self.tipped:
             return 0.0, True
         par = self.params
-        alpha, r = par.alpha, par.r
-        p2 = par.p * par.p
-        ug = u / par.g
-        t = t0
-        for _ in range(_MAX_EVENTS_PER_STEP):
-            if t >= t1:
+        while True:
+            theta, theta_dot, tipped, n = block_period(
+                self.theta,
+                self.theta_dot,
+                par.alpha,
+                par.p,
+                par.r,
+                par.g,
+                par.rest_speed,
+                u,
+                t0,
+                t1,
+                self._event_buffer,
+            )
+            if n <= len(self._event_buffer):
                 break
-            if self.theta == 0.0 and self.theta_dot == 0.0:
-                # At rest, flat: the equation at theta = 0+ (0-) gives
-                # theta'' = -p^2 cos(alpha) (tan(alpha) + u/g)  (resp. (u/g - tan(alpha))),
-                # so the block lifts to theta > 0 iff u < -g tan(alpha) and to theta < 0
-                # iff u > g tan(alpha); otherwise it stays down for the whole period.
-                if abs(u) <= self.uplift_threshold:
-                    break
-                side = 1.0 if u < 0 else -1.0
-                pivot = side * alpha
-                if side * -p2 * (math.sin(pivot) + ug * math.cos(pivot)) <= 0.0:
-                    break  # |u| above g tan(alpha) by rounding only: the flow would not lift
-                state = self._state_dict()
-                self._record(t, "uplift", state, state, impulsive=False)
-            else:
-                side = math.copysign(1.0, self.theta if self.theta != 0.0 else self.theta_dot)
-            t, theta, theta_dot, event = self._flow(side, ug, p2, alpha, t, t1)
-            if event == EVENT_NONE:
-                self.theta, self.theta_dot = theta, theta_dot
-            elif event == EVENT_IMPACT:  # theta back to 0: switch pivot corner
-                before = {"theta": theta, "theta_dot": theta_dot}
-                rebound = r * theta_dot
-                self._record(t, "impact", before, {"theta": 0.0, "theta_dot": rebound})
-                self.theta, self.theta_dot = 0.0, rebound
-                if abs(rebound) < par.rest_speed:
-                    self.theta_dot = 0.0
-                    self._record(
-                        t,
-                        "rest",
-                        {"theta": 0.0, "theta_dot": rebound},
-                        self._state_dict(),
-                        impulsive=False,
-                    )
-            else:  # tip-over: |theta| reached alpha
-                self.theta, self.theta_dot = side * alpha, theta_dot
-                state = self._state_dict()
-                self._record(t, "tip", state, state, impulsive=False)
-                self.tipped = True
-                return 0.0, True
-        else:  # pragma: no cover - guarded against by rest_speed > 0
-            raise RuntimeError(f"more than {_MAX_EVENTS_PER_STEP} events in one sample period")
+            self._event_buffer = event_buffer(n)  # more events than it held: run again
+        if n:
+            for event in block_events(self._event_buffer, n):
+                self._record(*event)
+        self.theta, self.theta_dot, self.tipped = theta, theta_dot, tipped
+        if tipped:
+            return 0.0, True
         return self._reward(), False
 
     def _reward(self) -> float:
@@ -379,26 +354,6 @@ class RockingBlockEnv(ForcedPlantEnv):
         from .pymunk_sims import BlockSim
 
         return BlockSim(self)
-
-    def _flow(
-        self, side: float, ug: float, p2: float, alpha: float, t0: float, t1: float
-    ) -> tuple[float, float, float, int]:
-        """Integrate the rocking about the corner of ``side`` from the current state.
-
-        ``theta'' = -p^2 [sin(P - theta) + (u/g) cos(P - theta)]`` with ``P = side alpha``
-        is ``b sin theta + c cos theta``; :func:`~impulsive_gym.envs._taylor.block_flow`
-        integrates it to ``t1``, the return to ``theta = 0`` (an impact; a start on
-        ``theta = 0`` does not count) or ``|theta| = alpha`` (tip-over).
-
-        Returns:
-            ``(t, theta, theta_dot, event)`` with ``event`` one of ``EVENT_NONE``,
-            ``EVENT_IMPACT``, ``EVENT_TIP`` of :mod:`~impulsive_gym.envs._taylor`.
-        """
-        pivot = side * alpha
-        s_p, c_p = math.sin(pivot), math.cos(pivot)
-        b = p2 * (c_p - ug * s_p)
-        c = -p2 * (s_p + ug * c_p)
-        return block_flow(self.theta, self.theta_dot, side, alpha, b, c, t0, t1)
 
     # ------------------------------------------------------------------ rendering
 

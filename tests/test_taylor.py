@@ -1,4 +1,4 @@
-"""Tests of the Taylor-series integrator: accuracy against solve_ivp, scalar/vector identity."""
+"""Tests of the Taylor-series kernels: accuracy against solve_ivp, single env = vector rows."""
 
 from __future__ import annotations
 
@@ -222,7 +222,7 @@ def test_one_substep_error_is_inside_the_bound():
         a, b, c = rng.uniform(-0.6, 0.6), rng.uniform(-5, 5), rng.uniform(-5, 5)
         lam = max(math.sqrt(abs(a) + math.sqrt(b * b + c * c)), abs(v0))
         h = T.THETA / lam
-        x_h, v_h = T.step_abc(x0, v0, math.sin(x0), math.cos(x0), a, b, c, h)
+        x_h, v_h = T.step(x0, v0, a, b, c, h)
         # The same recurrence in 40 digits to order 60: the exact value to ~1e-30.
         xs = [mp.mpf(x0), mp.mpf(v0)]
         sn, cs = [mp.sin(xs[0])], [mp.cos(xs[0])]
@@ -247,7 +247,7 @@ def test_quick_return_and_touch_and_go_are_found():
     ug = -1.5 * math.tan(alpha)
     b, c = block_bc(1.0, alpha, p2, ug)
     theta0, theta_dot0 = 1e-6, -2e-3
-    x_h, v_h = T.step_abc(theta0, theta_dot0, math.sin(theta0), math.cos(theta0), 0.0, b, c, 0.01)
+    x_h, v_h = T.step(theta0, theta_dot0, 0.0, b, c, 0.01)
     assert x_h > 0.0 and v_h > 0.0  # no sign change of theta at the end
     t, theta, theta_dot, event = T.block_flow(theta0, theta_dot0, 1.0, alpha, b, c, 0.0, 0.01)
     assert event == T.EVENT_IMPACT
@@ -259,37 +259,7 @@ def test_quick_return_and_touch_and_go_are_found():
     assert ref[3] == T.EVENT_IMPACT and abs(ref[0] - t) < 1e-12
 
 
-# --------------------------------------------------------------------- scalar = vector
-
-
-def test_coefficients_are_the_same_on_floats_and_arrays():
-    rng = np.random.default_rng(5)
-    n = 64
-    x0, v0 = rng.uniform(-4, 4, n), rng.uniform(-3, 3, n)
-    a, b, c = rng.uniform(-1, 1, n), rng.uniform(-20, 20, n), rng.uniform(-20, 20, n)
-    h = rng.uniform(0.0, 0.05, n)
-    s0, c0 = T.vsin(x0), T.vcos(x0)
-    xs = T.coefficients_abc(x0, v0, s0, c0, a, b, c)
-    xs_ab = T.coefficients_ab(x0, v0, s0, c0, a, b)
-    x_h, v_h = T.step_abc(x0, v0, s0, c0, a, b, c, h)
-    for i in range(n):
-        args = [float(q[i]) for q in (x0, v0)]
-        args += [math.sin(args[0]), math.cos(args[0])]
-        scalar = T.coefficients_abc(*args, float(a[i]), float(b[i]), float(c[i]))
-        assert scalar == [float(q[i]) for q in xs]
-        assert T.coefficients_ab(*args, float(a[i]), float(b[i])) == [float(q[i]) for q in xs_ab]
-        step = T.step_abc(*args, float(a[i]), float(b[i]), float(c[i]), float(h[i]))
-        assert step == (float(x_h[i]), float(v_h[i]))
-        assert step == (
-            T.horner(scalar, float(h[i])),
-            T.horner(T.velocity_coefficients(scalar), float(h[i])),
-        )
-
-
-def test_vector_sine_is_math_sine():
-    x = np.random.default_rng(6).uniform(-1e3, 1e3, 20_000)
-    assert np.array_equal(T.vsin(x), [math.sin(v) for v in x.tolist()])
-    assert np.array_equal(T.vcos(x), [math.cos(v) for v in x.tolist()])
+# --------------------------------------------------------------------- single = vector
 
 
 def _events_of(events, i):
@@ -424,3 +394,38 @@ def test_vector_helpers_take_per_env_times_and_an_active_mask():
     assert np.array_equal(out[0][~active], theta[~active])
     assert np.all(out[0][active] != theta[active])
     assert out[1].shape == (n,) and out[2].dtype == bool
+
+
+def test_periods_with_more_events_than_the_buffers_hold(monkeypatch):
+    # 20 s periods of a stiff pendulum: a dozen reversals in one, more than the
+    # single env's buffer and the vector helper's first buffer hold; both run the period
+    # again with a larger buffer, to the same bits as with one large enough at once.
+    def pendulum(capacity):
+        env = FrictionPendulumEnv(a0=9.0, c1=0.01, c2=0.02, dt=20.0, u_max=0.1)
+        env.reset(options={"y0": 2.5})
+        env._event_buffer = T.event_buffer(capacity)
+        return env
+
+    small, large = pendulum(1), pendulum(1000)
+    y, y_dot, mode, friction = np.array([small.y]), 0.0, small.mode, small.friction
+    p = small.params
+    most = 0
+    for k in range(3):
+        marks, u = _step_all([small, large], [0.5, 0.5])
+        assert small.events == large.events
+        assert (small.y, small.y_dot, small.mode) == (large.y, large.y_dot, large.mode)
+        most = max(most, len(small.events) - marks[0])
+        with monkeypatch.context() as m:
+            m.setattr(T, "EVENT_CAPACITY", 1)
+            y, y_dot, mode, friction, events = T.advance_pendulum(
+                y, y_dot, mode, friction, p.a0, p.c1, p.c2, u[0], 20.0 * k, 20.0 * (k + 1)
+            )
+        assert (y[0], y_dot[0], mode[0], friction[0]) == (
+            small.y,
+            small.y_dot,
+            small.mode,
+            small.friction,
+        )
+        assert [e for _, e in events] == small.events[marks[0] :]
+    print(most, len(small.events))
+    assert most > T.EVENT_CAPACITY and len(small._event_buffer) >= most
