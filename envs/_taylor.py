@@ -34,7 +34,7 @@ float buffer (:data:`EVENT_WIDTH` numbers a row) that :func:`pendulum_events` an
 :func:`block_events` turn into :class:`~impulsive_gym.envs.base.Event` objects; a
 period with more events than the buffer holds is run again, from the same state, with
 a larger one. Numba caches the compiled kernels in ``__pycache__`` (or, where that is
-not writable, in its user-wide cache directory).
+not writable, in its user-wide cache directory; ``NUMBA_CACHE_DIR`` overrides both).
 
 **Sub-step and error bound.** A segment is cut into sub-steps
 ``h = THETA / lambda`` with ``lambda = max(sqrt(|A| + sqrt(B^2 + C^2)), |x'_0|)``
@@ -112,7 +112,10 @@ Array = np.ndarray
 
 @njit(cache=True, error_model="numpy")
 def _series(x0, v0, a, b, c, xs, vs, sn, cs):
-    """The Taylor coefficients of ``x'' = a + b sin x + c cos x`` (module docstring).
+    """The Taylor coefficients of ``x'' = a + b sin x + c cos x`` (module docstring's *Series*).
+
+    The flow between events of the seed's pendulum, eq. (36), and of its rocking block
+    (Sec. 5.1, Housner's form).
 
     Writes ``xs[k] = x_k`` (``k = 0..K``, rad/s^k) and ``vs[k] = (k + 1) x_{k+1}``
     (``k = 0..K-1``: the coefficients of ``x'``); ``sn``, ``cs`` (``K - 1`` long) receive
@@ -429,7 +432,7 @@ def pendulum_period(y, y_dot, mode, friction, a0, c1, c2, u, t0, t1, events):
 
 @njit(cache=True, error_model="numpy")
 def block_period(theta, theta_dot, alpha, p, r, g, rest_speed, u, t0, t1, events):
-    """Advance one rocking block (Housner's model) over a sample period ``[t0, t1]``.
+    """Advance one rocking block over a sample period ``[t0, t1]`` (seed Sec. 5.1, Housner's form).
 
     The flow on one side ``s`` of ``theta = 0`` follows :func:`block_flow` to the first of
     its events; an impact scales ``theta'`` by ``r`` (and leaves the block at rest when the

@@ -2,10 +2,11 @@
 
 ``gymnasium.make_vec(id, num_envs, vectorization_mode="vector_entry_point")`` returns
 one of these. Each copy is the plant of its single env, simulated just as exactly: the
-flows are evaluated in closed form (or by the Taylor series of :mod:`._taylor`) for all
-copies at once, and every impact, switch or stick inside a sample period is applied at
-its own instant for the copies it concerns, so the trajectory of copy ``i`` is the single
-env's for the same seed (tested, across autoresets).
+flows are evaluated in closed form for all copies at once with numpy (the block and the
+pendulum: each copy runs its single env's numba kernel of :mod:`._taylor`), and every
+impact, switch or stick inside a sample period is applied at its own instant for the
+copies it concerns, so the trajectory of copy ``i`` is the single env's for the same
+seed (tested, across autoresets).
 
 Conventions (those of Gymnasium 1.x vector envs):
 
@@ -520,9 +521,10 @@ class BouncingBallVectorEnv(ImpulsiveVectorEnv):
 class RockingBlockVectorEnv(ImpulsiveVectorEnv):
     """``num_envs`` rocking blocks (:class:`~.rocking_block.RockingBlockEnv`) together.
 
-    The rocking of every copy is integrated by the Taylor series of the single env
-    (:func:`~._taylor.advance_block`), impacts, rests, uplifts and tip-overs at their
-    own instants; a copy that tips over terminates (and is reset at the next step).
+    Every copy runs the single env's kernel of a sample period
+    (:func:`~._taylor.block_period`, by :func:`~._taylor.advance_block`): the Taylor
+    series of its rocking, impacts, rests, uplifts and tip-overs at their own instants; a
+    copy that tips over terminates (and is reset at the next step).
     Actions: shape ``(num_envs, 1)`` (or ``(num_envs,)``) in ``[-1, 1]``. Arguments: see
     :class:`ImpulsiveVectorEnv` and the single env.
     """
@@ -561,9 +563,10 @@ class RockingBlockVectorEnv(ImpulsiveVectorEnv):
 class FrictionPendulumVectorEnv(ImpulsiveVectorEnv):
     """``num_envs`` friction pendulums (:class:`~.friction_pendulum.FrictionPendulumEnv`).
 
-    The swings of every copy are integrated by the Taylor series of the single env
-    (:func:`~._taylor.advance_pendulum`), each stick, breakaway and reversal applied at
-    its own instant by the single env's stick-slip rule. Actions: shape
+    Every copy runs the single env's kernel of a sample period
+    (:func:`~._taylor.pendulum_period`, by :func:`~._taylor.advance_pendulum`): the
+    Taylor series of its swings, each stick, breakaway and reversal applied at its own
+    instant by the stick-slip rule. Actions: shape
     ``(num_envs, 1)`` (or ``(num_envs,)``) in ``[-1, 1]``. Arguments: see
     :class:`ImpulsiveVectorEnv` and the single env.
     """
