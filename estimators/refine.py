@@ -192,8 +192,9 @@ def _initial_nuisance(model, theta, y, u, taus, signs, dt):
         if len(obs):
             for _ in range(2 if model.signed or level else 1):
                 args, sl = run(eta)
-                r = simulate(*args, t_start=tau).y[sl] - obs
-                jcol = jacobian(*args, t_start=tau)[sl, jump_col]
+                tr = simulate(*args, t_start=tau, jac=True)
+                r = tr.y[sl] - obs
+                jcol = tr.jac[sl, jump_col]
                 den = float(jcol @ jcol)
                 if den > 0:
                     eta -= float(jcol @ r) / den

@@ -118,32 +118,29 @@ def _rk4(code, th, alpha, g, nth, level, y, v, F, s, ui, h, jac, cols, k, tmp):
     one per unknown, and ``d / d F`` for a level model. ``k`` (4, n_cols, 2) and ``tmp``
     are work arrays. Returns the new ``(y, v)``.
     """
-    hh = 0.5 * h
-    ky = np.empty(4)
-    kv = np.empty(4)
-    yy, vv = y, v
+    ky = kv = 0.0  # the previous stage's slopes
+    sy = sv = 0.0  # their weighted sums
     for stage in range(4):
-        if stage > 0:
-            c = h if stage == 3 else hh
-            yy = y + c * ky[stage - 1]
-            vv = v + c * kv[stage - 1]
-            if jac:
-                for j in range(cols.shape[0]):
-                    tmp[j, 0] = cols[j, 0] + c * k[stage - 1, j, 0]
-                    tmp[j, 1] = cols[j, 1] + c * k[stage - 1, j, 1]
+        c = 0.0 if stage == 0 else (h if stage == 3 else 0.5 * h)
+        yy = y + c * ky
+        vv = v + c * kv
+        if jac and stage > 0:
+            for j in range(cols.shape[0]):
+                tmp[j, 0] = cols[j, 0] + c * k[stage - 1, j, 0]
+                tmp[j, 1] = cols[j, 1] + c * k[stage - 1, j, 1]
         a, ay, av, d0, d1 = acc(code, yy, vv, ui, th, s, alpha, g)
-        ky[stage] = vv
-        kv[stage] = a + F
+        ky, kv = vv, a + F
+        weight = 1.0 if stage == 0 or stage == 3 else 2.0
+        sy += weight * ky
+        sv += weight * kv
         if jac:
             _column_rates(cols if stage == 0 else tmp, ay, av, d0, d1, nth, level, k[stage])
     w = h / 6.0
-    y += w * (ky[0] + 2.0 * ky[1] + 2.0 * ky[2] + ky[3])
-    v += w * (kv[0] + 2.0 * kv[1] + 2.0 * kv[2] + kv[3])
     if jac:
         for j in range(cols.shape[0]):
             for q in range(2):
                 cols[j, q] += w * (k[0, j, q] + 2.0 * k[1, j, q] + 2.0 * k[2, j, q] + k[3, j, q])
-    return y, v
+    return y + w * sy, v + w * sv
 
 
 @njit(cache=True)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from impulsive_gym.envs.rollout import rollout
-from impulsive_gym.estimators import identify
+from impulsive_gym.estimators import identify, segments
 from impulsive_gym.estimators.presets import DESIGN, design, model_description
 from impulsive_gym.estimators.refine import (
     RefineError,
@@ -16,7 +16,7 @@ from impulsive_gym.estimators.refine import (
     oracle_fit,
     switch_time_crlb,
 )
-from impulsive_gym.estimators.segments import pack, segment_model, simulate
+from impulsive_gym.estimators.segments import pack, reduced, segment_model, simulate
 from impulsive_gym.estimators.switching import (
     OnlineSwitchDetector,
     detect_switches,
@@ -89,6 +89,46 @@ def test_the_jacobian_is_the_derivative_of_the_sampled_output(name, th, x0, eta,
         numeric = (f(p + e) - f(p - e)) / (2 * h)
         scale = np.max(np.abs(numeric))
         assert np.max(np.abs(numeric - tr.jac[:, j])) <= 1e-5 * scale, (name, j)
+
+
+@pytest.mark.parametrize(
+    ("name", "th", "x0", "eta", "taus", "signs"), CASES, ids=[c[0] for c in CASES]
+)
+def test_the_reduced_fit_problem_is_the_full_one(name, th, x0, eta, taus, signs):
+    # What least_squares sees (a few rows per segment) has the residual norm, the
+    # normal equations and the Gauss-Newton model of the n-row problem.
+    model = segment_model(name)
+    dt, n = 0.02, 400
+    u = 0.01 * np.sin(np.arange(n) * dt)
+    rng = np.random.default_rng(0)
+    y_obs = simulate(model, th, x0, eta, taus, signs, dt, u, n).y + rng.normal(0, 0.01, n)
+    y_obs[[5, 300]] = np.nan  # left out of both
+    full = simulate(model, th, x0, eta, taus, signs, dt, u, n, jac=True, time_columns=True)
+    ok = np.isfinite(y_obs)
+    J, r = full.jac[ok], (full.y - y_obs)[ok]
+    red = reduced(model, th, x0, eta, taus, signs, dt, u, y_obs, time_columns=True)
+    assert red.jac.shape == (model.n_basis * (len(taus) + 1) + 1, J.shape[1])
+    assert red.rss == pytest.approx(r @ r, rel=1e-12)
+    assert red.residual @ red.residual == pytest.approx(r @ r, rel=1e-12)
+    JtJ = J.T @ J
+    np.testing.assert_allclose(red.jac.T @ red.jac, JtJ, rtol=0, atol=1e-11 * np.abs(JtJ).max())
+    Jtr = J.T @ r
+    np.testing.assert_allclose(red.jac.T @ red.residual, Jtr, rtol=0, atol=1e-9 * np.abs(Jtr).max())
+    step = 1e-3 * rng.normal(size=J.shape[1])
+    model_full = np.sum((r + J @ step) ** 2)
+    assert np.sum((red.residual + red.jac @ step) ** 2) == pytest.approx(model_full, rel=1e-10)
+
+
+def test_the_kernels_are_compiled_once_whatever_the_argument_types():
+    model = segment_model("thermostat")
+    for x0, taus, u in (
+        ([1, 2], [2], np.zeros(50, int)),
+        ((1.0, 2.0), np.array([2.0]), [0.0] * 50),
+    ):
+        simulate(model, [1], x0, [3], taus, [1, 1], 0.1, u, 50, jac=True)
+        reduced(model, [1], x0, [3], taus, [1, 1], 0.1, u, np.zeros(50))
+    assert len(segments.integrate.signatures) == 1
+    assert len(segments.segment_grams.signatures) == 1
 
 
 def test_segments_follow_the_closed_forms():
