@@ -35,12 +35,10 @@ weighted 1/2 (the signal jumps at ``t = 0``): the error is ``O(dt^2)``. The comb
 ``c_n = x_n - x_{n-D}`` come after the boxes, where the signal is continuous, so they are
 exact; the delay is a shift by ``L`` samples. (Cascading ``N`` pure integrators first and
 the combs after, the classic CIC order, drifts in float64; the interleaved running sum
-does not.) The batch realisation (:meth:`BSplineBank.process`, :func:`bspline_bank`)
-evaluates the recursions with ``numpy.cumsum``; the online one (:meth:`BSplineBank.step`)
-evaluates the same recursions, in the same order, one sample at a time, and gives the
-same bits. Both keep the same state, the last samples of every stage (``d_{n-D}`` is
-recomputed from ``x``'s), so the per-sample code (:class:`StepCode`, straight-line
-Python generated for each bank) reads only the taps it needs.
+does not.) The recursion is one compiled kernel (:func:`~._kernels.bank_advance`), run
+sample after sample by the batch (:meth:`BSplineBank.process`, :func:`bspline_bank`),
+the online (:meth:`BSplineBank.step`) and the estimator's paths alike; the state is the
+last samples of every stage (``d_{n-D}`` is recomputed from ``x``'s).
 """
 
 from __future__ import annotations
@@ -50,6 +48,8 @@ import functools
 import math
 
 import numpy as np
+
+from ._kernels import bank_depth, bank_run
 
 
 class FilterDesignError(ValueError):
@@ -147,16 +147,10 @@ def _box_power(t: np.ndarray, n: int, width: float) -> np.ndarray:
 class BSplineBank:
     """The filters ``s^k h``, each also delayed by extra lags, on a stream of signals.
 
-    The state is the recent history of every stage (the input and the output of each
-    box), kept in rings indexed by ``n mod depth``, each as deep as its reads reach: a
-    comb and a delay are reads of a history (``c_n = x_n - x_{n-D}``, evaluated where it
-    is needed), and so is the trapezoid increment ``D`` samples back that each box
-    subtracts (``(z_m + z_{m-1}) dt / 2``, 0 at ``m = 0``). There is no other state.
-    :meth:`process` (a chunk, vectorised over samples) and :meth:`step` (one sample,
-    plain floats, straight-line code generated for this bank) evaluate the same
-    recursions in the same order and give the same bits; any chunking gives the bits of
-    one call. The rings move between arrays (for :meth:`process`) and lists (for
-    :meth:`step`) when the caller alternates.
+    The state is the recent history of every stage (the input and the running box sums),
+    in rings indexed by ``n mod depth``; :meth:`process` (a chunk) and :meth:`step` (one
+    sample) run the same compiled recursion (:func:`~._kernels.bank_advance`, read by
+    :func:`~._kernels.bank_tap`), so any chunking gives the bits of one call.
 
     Args:
         n_channels: Number of signals filtered in parallel.
@@ -188,253 +182,42 @@ class BSplineBank:
         self.lags = tuple(int(v) for v in (lags if lags is not None else (0,)))
         if any(v < 0 for v in self.lags):
             raise ValueError(f"lags must be >= 0 [samples], actual value: {lags!r}")
-        self.taps = [(k, v) for k in self.derivatives for v in self.lags]
         self.n_channels = int(n_channels)
-        self.n_box = self.order - min(self.derivatives)
-        # Depth of each stage's ring: its taps reach k D + L + lag back; a box's input
-        # is read D + 1 back (the old increment), its output 1 back (the running sum).
-        self.depth = []
-        for s in range(self.n_box + 1):
-            reach = [1]
-            if s < self.n_box:
-                reach.append(self.d + 1)
-            k = self.order - s
-            reach += [k * self.d + self.lag + v for kk, v in self.taps if kk == k]
-            self.depth.append(max(reach) + 1)
-        # the rings as lists (step's state, filled when step() takes over); generated
-        # code holds these very lists, so they only ever change in place
-        self.lists = [
-            [0.0] * self.depth[s] for s in range(self.n_box + 1) for _ in range(self.n_channels)
+        self.keys = [
+            (k, v) if self.keyed_by_lag else k for k in self.derivatives for v in self.lags
         ]
-        self._advance = self._read_all = None  # per-sample code, generated on first use
-        self.tap_keys: list = []
+        self.taps = np.array(
+            [(k, self.lag + v, c) for k in self.derivatives for v in self.lags
+             for c in range(self.n_channels)],
+            dtype=np.int64,
+        ).reshape(-1, 3)  # fmt: skip
+        depth = bank_depth(self.order, self.d, self.lag + max(self.lags))
+        self.ring = np.zeros((self.order + 1, self.n_channels, depth))
         self.reset()
 
     def reset(self) -> None:
         """Forget all samples (back to ``t = 0``)."""
         self.n = 0
-        self.rings = [np.zeros((self.n_channels, depth)) for depth in self.depth]
-        self.owner = "array"
-
-    def _take_lists(self) -> None:
-        """Hand the rings to :meth:`step` (in place: compiled code holds the lists)."""
-        if self.owner != "lists":
-            values = [row for ring in self.rings for row in ring.tolist()]
-            for ring, row in zip(self.lists, values, strict=True):
-                ring[:] = row
-            self.owner = "lists"
-
-    def _take_array(self) -> None:
-        if self.owner != "array":
-            c = self.n_channels
-            self.rings = [np.array(self.lists[s * c : (s + 1) * c]) for s in range(self.n_box + 1)]
-            self.owner = "array"
-
-    def advance(self, x) -> None:
-        """One sample of every channel (a sequence of floats), written into the rings."""
-        if self._advance is None:  # batch users (process) never pay for the generation
-            self._advance = _compile_advance(self)
-        self.run(self._advance, x)
-
-    def run(self, fn, *args):
-        """Call ``fn(n, *args)``, code generated for this bank, on sample ``n``; advance.
-
-        ``fn`` is a :class:`StepCode` function over this bank's rings (which it then owns,
-        as lists) that writes one sample into them.
-        """
-        self._take_lists()
-        out = fn(self.n, *args)
-        self.n += 1
-        return out
-
-    def step(self, x) -> dict:
-        """One sample of every channel; return ``{key: outputs}`` at this sample."""
-        self.advance(x)
-        if self._read_all is None:
-            self._read_all, self.tap_keys = _compile_reads(self, self.taps)
-        values = self._read_all(self.n - 1)
-        out = {}
-        for (key, c), v in zip(self.tap_keys, values, strict=True):
-            out.setdefault(key, [0.0] * self.n_channels)[c] = v
-        return out
+        self.ring[:] = 0.0
 
     def process(self, x: np.ndarray) -> dict:
         """Filter one chunk ``(n_channels, n)``; return ``{key: (s^k h) * x}`` on it."""
-        self._take_array()
-        x = np.asarray(x, dtype=np.float64)
+        x = np.ascontiguousarray(x, dtype=np.float64)
         if x.ndim != 2 or x.shape[0] != self.n_channels or x.shape[1] == 0:
             raise ValueError(
                 f"x must have shape ({self.n_channels}, n >= 1), actual shape: {x.shape}"
             )
-        n, d, n0 = x.shape[1], self.d, self.n
-        half_dt = 0.5 * self.dt
-        # each stage's history (oldest first) followed by the chunk
-        hist = [
-            ring[:, (n0 - L + np.arange(L)) % L]
-            for ring, L in zip(self.rings, self.depth, strict=True)
-        ]
-        ext = [np.concatenate([hist[0], x], axis=1)]
-        for j in range(self.n_box):
-            L = self.depth[j]
-            z = ext[j]
-            inc = np.empty((self.n_channels, n))
-            np.add(z[:, L + 1 :], z[:, L:-1], out=inc[:, 1:])
-            inc[:, 1:] *= half_dt
-            inc[:, 0] = (z[:, L] + z[:, L - 1]) * half_dt if n0 else 0.0
-            # the increments D samples back, at samples m = n0 - D + (0 .. n - 1)
-            old = np.empty_like(inc)
-            np.add(z[:, L - d : L - d + n], z[:, L - d - 1 : L - d - 1 + n], out=old)
-            old *= half_dt
-            m0 = n0 - d
-            if m0 <= 0:  # inc_0 = 0 (the first sample), and nothing before it
-                old[:, : min(n, 1 - m0)] = 0.0
-            diff = inc - old
-            diff[:, 0] += hist[j + 1][:, -1]
-            np.cumsum(diff, axis=1, out=diff)
-            ext.append(np.concatenate([hist[j + 1], diff], axis=1))
-        out = {}
-        for k in self.derivatives:
-            s = self.order - k
-            v = ext[s]
-            for _ in range(k):
-                v = v[:, d:] - v[:, :-d]
-            for lag in self.lags:
-                lo = self.depth[s] - k * d - self.lag - lag
-                out[(k, lag) if self.keyed_by_lag else k] = v[:, lo : lo + n]
-        # keep the last depth samples of every history, at their ring positions
-        for ring, e, L in zip(self.rings, ext, self.depth, strict=True):
-            ring[:, (n0 + n - L + np.arange(L)) % L] = e[:, -L:]
+        n = x.shape[1]
+        out = np.empty((len(self.taps), n))
+        bank_run(self.ring, self.n, x, self.d, 0.5 * self.dt, self.taps, out)
         self.n += n
-        return out
+        c = self.n_channels
+        return {key: out[i * c : (i + 1) * c] for i, key in enumerate(self.keys)}
 
-
-# Straight-line code for one sample of a bank. Each ring is a list of ``depth`` floats
-# (index ``n mod depth``; a negative index wraps, so ``r[i - m]`` is the sample ``m``
-# before) bound once as a closure variable; the generated function is built for the
-# bank's lists, which therefore change in place only.
-
-
-class StepCode:
-    """The source of one per-sample function over a bank's rings, and its compilation.
-
-    Args:
-        bank: The bank whose rings (:attr:`BSplineBank.lists`) the code reads and writes.
-        name: The function's name.
-        args: Its arguments; they must include ``n`` (the index of the current sample).
-    """
-
-    def __init__(self, bank: BSplineBank, name: str, args: str) -> None:
-        self.bank, self.name, self.args = bank, name, args
-        self.lines: list[str] = []
-        self.rings: set[int] = set()
-        self.offsets: set[tuple[int, int]] = set()
-        self.taps: dict[tuple[int, int, int, int], str] = {}
-
-    def ring(self, s: int, c: int) -> str:
-        """The local name of the ring of stage ``s``, channel ``c``."""
-        index = s * self.bank.n_channels + c
-        self.rings.add(index)
-        return f"r{index}"
-
-    def at(self, s: int, offset: int) -> str:
-        """The index, in stage ``s``'s rings, of the sample ``offset`` before the current."""
-        depth = self.bank.depth[s]
-        if not 0 <= offset < depth:
-            raise ValueError(f"offset {offset} outside the ring of depth {depth}")
-        self.offsets.add((depth, offset))
-        return f"i{depth}" if offset == 0 else f"i{depth}_{offset}"
-
-    def read(self, s: int, c: int, offset: int) -> str:
-        """The expression of stage ``s``'s channel ``c`` at ``offset`` samples before."""
-        return f"{self.ring(s, c)}[{self.at(s, offset)}]"
-
-    def add(self, line: str) -> None:
-        """Append a line of the function's body."""
-        self.lines.append(line)
-
-    def advance(self, inputs: list[str], steady: bool = False) -> None:
-        """Write one sample (channel ``c``'s value: the expression ``inputs[c]``).
-
-        The same recursion as :meth:`BSplineBank.process`: the trapezoid increment (0 at
-        the first sample), then the running sum less the increment ``D`` samples back (0
-        up to sample ``D``), both decided from ``n``; ``steady``: for code that only runs
-        past sample ``D``, where neither exception applies.
-        """
-        bank, d = self.bank, self.bank.d
-        half_dt = repr(0.5 * bank.dt)
-        started = "" if steady else " if started else 0.0"
-        old_ok = "" if steady else " if old_ok else 0.0"
-        if not steady:
-            self.add("started = n > 0")
-            self.add(f"old_ok = n > {d}")
-        for c in range(bank.n_channels):
-            self.add(f"z = {inputs[c]}")
-            self.add(f"{self.read(0, c, 0)} = z")
-            for j in range(bank.n_box):
-                prev, back, back1 = (self.read(j, c, o) for o in (1, d, d + 1))
-                self.add(f"inc = (z + {prev}) * {half_dt}{started}")
-                self.add(f"old = ({back} + {back1}) * {half_dt}{old_ok}")
-                self.add(f"z = {self.read(j + 1, c, 1)} + (inc - old)")
-                self.add(f"{self.read(j + 1, c, 0)} = z")
-
-    def tap(self, k: int, c: int, lag: int) -> str:
-        """A local holding ``(s^k h) * x_c`` delayed by ``lag`` samples (computed once)."""
-        return self._comb(self.bank.order - k, c, k, self.bank.lag + lag)
-
-    def _comb(self, s: int, c: int, k: int, offset: int) -> str:
-        key = (s, c, k, offset)
-        if key not in self.taps:
-            if k == 0:
-                expr = self.read(s, c, offset)
-            else:
-                a = self._comb(s, c, k - 1, offset)
-                b = self._comb(s, c, k - 1, offset + self.bank.d)
-                expr = f"{a} - {b}"
-            name = f"v{len(self.taps)}"
-            self.add(f"{name} = {expr}")
-            self.taps[key] = name
-        return self.taps[key]
-
-    def compile(self, returns: str, namespace: dict | None = None):
-        """The function, bound to the bank's rings; it returns the expression ``returns``."""
-        depths = sorted({depth for depth, _ in self.offsets})
-        text = "\n".join(
-            [
-                "def _make(R):",
-                *(f"    r{k} = R[{k}]" for k in sorted(self.rings)),
-                f"    def {self.name}({self.args}):",
-                *(f"        i{depth} = n % {depth}" for depth in depths),
-                *(
-                    f"        i{depth}_{o} = i{depth} - {o}"
-                    for depth, o in sorted(self.offsets)
-                    if o
-                ),
-                *(f"        {line}" for line in self.lines),
-                f"        return {returns}",
-                f"    return {self.name}",
-            ]
-        )
-        scope = dict(namespace or {})
-        exec(compile(text, f"<impulsive_gym generated {self.name}>", "exec"), scope)
-        return scope["_make"](self.bank.lists)
-
-
-def _compile_advance(bank: BSplineBank):
-    """``advance(n, x)``: write sample ``n`` into every ring."""
-    code = StepCode(bank, "advance", "n, x")
-    code.advance([f"x[{c}]" for c in range(bank.n_channels)])
-    return code.compile("None")
-
-
-def _compile_reads(bank: BSplineBank, taps):
-    """``read(n)``: every tap of every channel at sample ``n``; their ``(key, channel)``."""
-    code = StepCode(bank, "read", "n")
-    keys, names = [], []
-    for k, lag in taps:
-        for c in range(bank.n_channels):
-            names.append(code.tap(k, c, lag))
-            keys.append(((k, lag) if bank.keyed_by_lag else k, c))
-    return code.compile(f"({', '.join(names)},)"), keys
+    def step(self, x) -> dict:
+        """One sample of every channel; return ``{key: outputs}`` at this sample."""
+        out = self.process(np.asarray(x, dtype=np.float64).reshape(self.n_channels, 1))
+        return {key: v[:, 0].tolist() for key, v in out.items()}
 
 
 def bspline_bank(

@@ -21,12 +21,20 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable
 
 import numpy as np
 
-GFunction = Callable[[np.ndarray, np.ndarray], np.ndarray]
-ScalarGFunction = Callable[[float, float], float]
+from . import _kernels as K
+
+# The model functions g(u, y) the kernels know, by name: (code, parameter names).
+G_FUNCTIONS = {
+    "y": (K.G_Y, ()),
+    "1": (K.G_ONE, ()),
+    "-u": (K.G_NEG_U, ()),
+    "u": (K.G_U, ()),
+    "sin y": (K.G_SIN_Y, ()),
+    "housner": (K.G_HOUSNER, ("alpha", "g")),
+}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -34,21 +42,30 @@ class Term:
     """One term ``c g^{(order)}(u, y)`` of a class-(8) model.
 
     Attributes:
-        label: Name of ``g`` (terms with the same label share their filtered signals).
-        g: Vectorised function of ``(u, y)`` arrays, returning an array of the same shape.
+        label: Name of the signal (terms with the same label share their filtered signals).
+        g: The function, a name of :data:`G_FUNCTIONS` (compiled in
+            :func:`~._kernels.g_value`): ``"y"``, ``"1"``, ``"-u"``, ``"u"``,
+            ``"sin y"``, ``"housner"`` (``sin(alpha sgn y - y) + (u / g) cos(alpha sgn y - y)``).
         order: Derivative order ``>= 0`` applied to ``g`` in the model.
         coef: A known coefficient (float) or the name of an unknown one (str).
-        scalar_g: The same function on plain floats, for the per-sample path (default:
-            ``g`` on numpy scalars, converted to float; slower, same values).
+        params: The function's parameters by name (``{"alpha": ..., "g": ...}`` for
+            ``"housner"``).
     """
 
     label: str
-    g: GFunction
+    g: str
     order: int
     coef: float | str
-    scalar_g: ScalarGFunction | None = None
+    params: tuple[tuple[str, float], ...] = ()
 
     def __post_init__(self) -> None:
+        if self.g not in G_FUNCTIONS:
+            raise ValueError(f"g must be one of {sorted(G_FUNCTIONS)}, actual value: {self.g!r}")
+        names = G_FUNCTIONS[self.g][1]
+        if tuple(n for n, _ in self.params) != names:
+            raise ValueError(
+                f"g {self.g!r} takes the parameters {names}, actual: {self.params!r}"
+            )
         if isinstance(self.order, bool) or not isinstance(self.order, int) or self.order < 0:
             raise ValueError(f"order must be an integer >= 0, actual value: {self.order!r}")
         if isinstance(self.coef, str):
@@ -56,6 +73,22 @@ class Term:
                 raise ValueError(f"an unknown's name must be an identifier: {self.coef!r}")
         elif not math.isfinite(float(self.coef)):
             raise ValueError(f"a known coefficient must be finite, actual value: {self.coef!r}")
+
+    @property
+    def code(self) -> int:
+        """The kernel's code of ``g``."""
+        return G_FUNCTIONS[self.g][0]
+
+    def evaluate(self, u: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """``g(u, y)`` on arrays of one shape (the kernel's arithmetic)."""
+        y = np.asarray(y, dtype=np.float64)
+        u = np.broadcast_to(np.asarray(u, dtype=np.float64), y.shape)
+        p = [v for _, v in self.params] + [0.0, 0.0]
+        flat = K.g_array(
+            self.code, np.ascontiguousarray(u).reshape(-1), np.ascontiguousarray(y).reshape(-1),
+            float(p[0]), float(p[1]),
+        )  # fmt: skip
+        return flat.reshape(y.shape)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -82,6 +115,13 @@ class ModelDescription:
             )
         if not self.unknowns:
             raise ValueError(f"model {self.name!r} has no unknown coefficient to estimate")
+        for t in self.terms:
+            first = self._term_of(t.label)
+            if (t.g, t.params) != (first.g, first.params):
+                raise ValueError(
+                    f"model {self.name!r}: the terms labelled {t.label!r} must share one g, "
+                    f"actual values: {first.g!r} {first.params!r} and {t.g!r} {t.params!r}"
+                )
 
     @property
     def order(self) -> int:
@@ -106,21 +146,25 @@ class ModelDescription:
                 out.append(t.label)
         return tuple(out)
 
-    def g_of(self, label: str) -> GFunction:
-        """The function ``g`` with this label."""
-        return next(t.g for t in self.terms if t.label == label)
+    def _term_of(self, label: str) -> Term:
+        return next(t for t in self.terms if t.label == label)
 
-    def scalar_g_of(self, label: str) -> ScalarGFunction:
-        """The function ``g`` with this label on plain floats ``(u, y) -> float``."""
-        term = next(t for t in self.terms if t.label == label)
-        if term.scalar_g is not None:
-            return term.scalar_g
-        g = term.g
+    def g_of(self, label: str):
+        """The function ``g(u, y)`` with this label, on numpy arrays."""
+        return self._term_of(label).evaluate
 
-        def scalar(u: float, y: float) -> float:
-            return float(g(np.float64(u), np.float64(y)))
+    def g_code_of(self, label: str) -> int:
+        """The kernel's code of the function ``g`` with this label."""
+        return self._term_of(label).code
 
-        return scalar
+    def g_params_of(self, label: str) -> tuple[float, float]:
+        """The parameters of ``g`` with this label, padded to two (the kernel's)."""
+        p = [float(v) for _, v in self._term_of(label).params] + [0.0, 0.0]
+        return p[0], p[1]
+
+    def g_param_names_of(self, label: str) -> tuple[str, ...]:
+        """The names of the parameters of ``g`` with this label."""
+        return tuple(n for n, _ in self._term_of(label).params)
 
     def max_order(self, label: str) -> int:
         """Highest derivative order applied to ``g`` with this label."""

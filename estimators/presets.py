@@ -47,8 +47,6 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 
-import numpy as np
-
 from .annihilation import AnnihilationEstimator, EstimatorConfig
 from .filters import BSplineFilter, FilterDesignError
 from .model import ModelDescription, Term
@@ -87,47 +85,6 @@ DEFAULT_DWELL = {
 }
 
 
-def _y(u: np.ndarray, y: np.ndarray) -> np.ndarray:
-    return y
-
-
-def _one(u: np.ndarray, y: np.ndarray) -> np.ndarray:
-    return np.ones_like(y)
-
-
-def _minus_u(u: np.ndarray, y: np.ndarray) -> np.ndarray:
-    return -u
-
-
-def _u(u: np.ndarray, y: np.ndarray) -> np.ndarray:
-    return u
-
-
-def _sin_y(u: np.ndarray, y: np.ndarray) -> np.ndarray:
-    return np.sin(y)
-
-
-# The same functions on plain floats (the per-sample path, Term.scalar_g).
-def _y_s(u: float, y: float) -> float:
-    return y
-
-
-def _one_s(u: float, y: float) -> float:
-    return 1.0
-
-
-def _minus_u_s(u: float, y: float) -> float:
-    return -u
-
-
-def _u_s(u: float, y: float) -> float:
-    return u
-
-
-def _sin_y_s(u: float, y: float) -> float:
-    return math.sin(y)
-
-
 def model_description(
     name: str, *, with_input: bool = False, alpha: float = 0.25, g: float = 9.81
 ) -> ModelDescription:
@@ -143,37 +100,23 @@ def model_description(
         The model description.
     """
     if name == "thermostat":
-        return ModelDescription(name, (Term("y", _y, 2, 1.0, _y_s), Term("y", _y, 1, "a", _y_s)))
+        return ModelDescription(name, (Term("y", "y", 2, 1.0), Term("y", "y", 1, "a")))
     if name == "bouncing-ball":
-        terms = [Term("y", _y, 2, 1.0, _y_s), Term("1", _one, 0, "g", _one_s)]
+        terms = [Term("y", "y", 2, 1.0), Term("1", "1", 0, "g")]
         if with_input:
-            terms.append(Term("-u", _minus_u, 0, "m_inv", _minus_u_s))
+            terms.append(Term("-u", "-u", 0, "m_inv"))
         return ModelDescription(name, tuple(terms), uses_input=with_input)
     if name == "rocking-block":
         if not (0 < alpha < math.pi / 2):
             raise ValueError(f"alpha must be in (0, pi/2) [rad], actual value: {alpha!r}")
-
-        def housner(u: np.ndarray, y: np.ndarray) -> np.ndarray:
-            phase = alpha * np.sign(y) - y
-            return np.sin(phase) + (u / g) * np.cos(phase)
-
-        def housner_s(u: float, y: float) -> float:
-            phase = alpha * (1.0 if y > 0 else -1.0 if y < 0 else 0.0) - y
-            return math.sin(phase) + (u / g) * math.cos(phase)
-
-        return ModelDescription(
-            name,
-            (Term("theta", _y, 2, 1.0, _y_s), Term("f", housner, 0, "p2", housner_s)),
-            uses_input=True,
-        )
+        if not (0 < g < math.inf):
+            raise ValueError(f"g must be finite and > 0 [m/s^2], actual value: {g!r}")
+        housner = Term("f", "housner", 0, "p2", (("alpha", float(alpha)), ("g", float(g))))
+        return ModelDescription(name, (Term("theta", "y", 2, 1.0), housner), uses_input=True)
     if name == "friction-pendulum":
         return ModelDescription(
             name,
-            (
-                Term("y", _y, 3, 1.0, _y_s),
-                Term("sin y", _sin_y, 1, "a0", _sin_y_s),
-                Term("u", _u, 1, -1.0, _u_s),
-            ),
+            (Term("y", "y", 3, 1.0), Term("sin y", "sin y", 1, "a0"), Term("u", "u", 1, -1.0)),
             uses_input=True,
         )
     raise ValueError(f"model must be one of {MODELS}, actual value: {name!r}")

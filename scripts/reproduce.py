@@ -169,7 +169,7 @@ def seed_thermostat_config() -> EstimatorConfig:
 def _pencil(est: AnnihilationEstimator, t, y, u=None) -> np.ndarray:
     """The square pencil ``Q`` (groups, rows, columns, samples) of a whole record."""
     u = np.zeros_like(y) if u is None else u
-    Q, _ = est.core.process(t, y, u, all_rows=False)
+    Q = est.pencil(t, y, u, all_rows=False)
     est.reset()  # the estimator runs the record again from the start
     return Q
 
@@ -212,7 +212,7 @@ def figures_thermostat(out: Path, plt, rng_seed: int, refine: bool) -> list[Outc
         ax.legend(fontsize=8, loc="upper right")
         ax = ax2[1, col]
         for j in range(2):
-            name = est.core.config.alphas[j].name
+            name = est.config.alphas[j].name
             ax.plot(
                 t,
                 P[0, j],
@@ -222,9 +222,9 @@ def figures_thermostat(out: Path, plt, rng_seed: int, refine: bool) -> list[Outc
         for tj in SEQUENCE:
             ax.axvline(tj, color="k", lw=0.5, ls=":")
         ax.set_xlabel("t [s]")
-        ax.set_ylabel(f"eq. (17) [{_units('K', est.core.config.filt.order - 2)}]")
+        ax.set_ylabel(f"eq. (17) [{_units('K', est.config.filt.order - 2)}]")
         ax.legend(fontsize=7, loc="upper right")
-        support = est.core.config.support
+        support = est.config.support
         ax.set_title(
             f"filter support {support:.2f} s vs dwell 2 s: "
             + ("windows span several switches" if support > 2 else "one switch per window"),
@@ -285,7 +285,7 @@ def figures_ball(out: Path, plt, rng_seed: int, refine: bool) -> list[Outcome]:
     y = y_true + relative_noise(np.random.default_rng(rng_seed), y_true, 0.03, "gaussian")
     est = make_estimator("bouncing-ball", DT, dwell=dwell)
     Q = _pencil(est, t, y, u)
-    config = est.core.config
+    config = est.config
     fig3, ax3 = plt.subplots(1, 2, figsize=(12, 4))
     ax = ax3[0]
     ax.plot(t, y, lw=0.6, color="0.6", label="measured (3 % noise)")
@@ -550,7 +550,7 @@ def figures_pendulum(out: Path, plt, rng_seed: int, refine: bool) -> list[Outcom
             xi = _row_directions(Q[0] + final * Q[1])
             fig, axes = plt.subplots(1, 2, figsize=(12, 4))
             ax = axes[0]
-            config = est.core.config
+            config = est.config
             for k, tj in enumerate(rec.switch_times):
                 ax.axvspan(
                     tj,

@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from impulsive_gym.estimators import EstimatorInputError, make_estimator
-from impulsive_gym.estimators import batched as batched_mod
 from impulsive_gym.estimators.batched import BatchAnnihilationEstimator
 
 RTOL = 1e-9
@@ -127,15 +126,15 @@ def test_streams_equal_single_estimators(case):
         assert batch.known_of(2).items() >= model_names.items()
 
 
-def test_random_resets_share_the_rise_pool():
-    """Streams reset at random (some twice within their rise) take and give back slots."""
+def test_random_resets_within_and_after_the_rise():
+    """Streams reset at random (some twice within their rise) equal their singles."""
     rng = np.random.default_rng(3)
     dt, n, steps = 0.01, 7, 700
     batch = BatchAnnihilationEstimator.from_preset("thermostat", dt, n)
     singles = [make_estimator("thermostat", dt) for _ in range(n)]
     y = 1 + 0.4 * np.sin(np.arange(steps)[:, None] * 0.05 + np.arange(n)) ** 2
     y = y + 0.01 * rng.standard_normal((steps, n))
-    got, want, held = [], [], []
+    got, want = [], []
     for k in range(steps):
         mask = rng.random(n) < (0.006 if k < 400 else 0.0)
         if k == 150:
@@ -147,9 +146,7 @@ def test_random_resets_share_the_rise_pool():
         est = batch.update(y[k])
         got.append([est.stream(i) for i in range(n)])
         want.append([s.update(s.n_samples * dt, y[k, i]) for i, s in enumerate(singles)])
-        held.append(batch._hi)
     assert_same(got, want)
-    assert 0 in held and any(0 < h < n for h in held)  # the pool shrank and emptied
 
 
 def test_nan_samples_are_held_and_counted():
@@ -162,17 +159,6 @@ def test_nan_samples_are_held_and_counted():
     est = batch.update(y)
     assert est.n_missing.tolist() == [0, 0, 1, 0]
     assert est.n_samples.tolist() == [1, 2, 2, 2]
-
-
-def test_sine_tables_grow_and_fall_back_to_numpy(monkeypatch):
-    """Past its start the table grows; past its cap numpy's sines (an ulp off at most)."""
-    for start, cap in ((210, 1 << 20), (210, 230)):
-        monkeypatch.setattr(batched_mod, "TRIG_START", start)
-        monkeypatch.setattr(batched_mod, "TRIG_CAP", cap)
-        got, want, batch = run_both("thermostat", 0.01, {}, None, None, steps=450)
-        assert_same(got, want)
-        # 2 n_switch = 396 samples first, doubled when stream 1 reaches sample 396
-        assert batch._trig_table.shape[1] == min(cap, 792)
 
 
 def test_bad_inputs_name_the_bad_value():
@@ -247,9 +233,26 @@ def test_mismatched_estimators_are_refused():
         make_estimator("rocking-block", 0.005, switch_gate=False, alpha=a) for a in (0.2, 0.3)
     ]
     assert BatchAnnihilationEstimator(blocks).known_of(1) == {"alpha": 0.3, "g": 9.81}
-    gated = make_estimator("thermostat", 0.01)
-    with pytest.raises(ValueError, match=r"estimator 0 has a switch gate \(threshold 3.0\)"):
-        BatchAnnihilationEstimator([gated])
+    with pytest.raises(ValueError, match=r"in switch gate: 3.0 != None"):
+        BatchAnnihilationEstimator([base, make_estimator("thermostat", 0.01)])
+
+
+def test_gated_streams_equal_their_gated_singles():
+    # the switch gate runs in the same kernel for every stream (noisy triangle waves)
+    rng = np.random.default_rng(7)
+    dt, steps = 0.02, 1500
+    t = np.arange(steps)[:, None] * dt
+    y = 2.5 + np.abs(((t / (1.5 + 0.2 * np.arange(N))) % 2.0) - 1.0)
+    y = y + rng.normal(0, 0.02, (steps, N))
+    batch = BatchAnnihilationEstimator([make_estimator("thermostat", dt)] * N)
+    singles = [make_estimator("thermostat", dt) for _ in range(N)]
+    got, want = [], []
+    for k in range(steps):
+        est = batch.update(y[k])
+        got.append([est.stream(i) for i in range(N)])
+        want.append([s.update(k * dt, y[k, i]) for i, s in enumerate(singles)])
+    assert all(w.gated for w in want[-1])
+    assert_same(got, want)
 
 
 # ---------------------------------------------------------------------- active masks
@@ -384,7 +387,7 @@ def test_skipped_streams_keep_their_estimate_and_fresh_ones_are_blank():
         assert same_bits(est.stream(1), before)
         assert est.n_samples.tolist() == [k, 239, k, k]
     again = batch.update(y[0], None, np.zeros(N, dtype=bool))
-    assert again is est  # nothing moves
+    assert all(same_bits(again.stream(i), est.stream(i)) for i in range(N))  # nothing moves
     batch.reset(off)
     est2 = batch.update(y[245], None, ~off)
     assert same_bits(est2.stream(1), blank_like(before))
@@ -403,16 +406,16 @@ def test_skipped_streams_keep_their_estimate_and_fresh_ones_are_blank():
 def test_bad_active_masks_name_the_value(active, what):
     batch = BatchAnnihilationEstimator.from_preset("thermostat", 0.01, 3)
     batch.update(np.ones(3))
-    n = batch.n.copy()
+    n = batch.stream_samples
     with pytest.raises(
         ValueError,
         match=r"active must be a bool array of shape \(3,\), actual dtype and "
         r"shape: " + what,
     ):
         batch.update(np.ones(3), None, active)
-    assert batch.n.tolist() == n.tolist() and batch._pos == 1
+    assert batch.stream_samples.tolist() == n.tolist() == [1, 1, 1]
     with pytest.raises(EstimatorInputError, match=r"u must have shape \(3,\)"):
         batch.update(np.full(3, np.nan), np.zeros(2), np.array([True, False, True]))
-    assert batch.n_missing.tolist() == [0, 0, 0]  # checked before any change
+    assert batch.estimates().n_missing.tolist() == [0, 0, 0]  # checked before any change
     est = batch.update(np.ones(3), None, [True, False, True])  # a list of bools is a mask
     assert est.n_samples.tolist() == [2, 1, 2]

@@ -14,6 +14,7 @@ from impulsive_gym.estimators import (
     EstimatorInputError,
     FilterDesignError,
     ModulatingFunction,
+    bspline_bank,
     make_estimator,
 )
 from impulsive_gym.estimators.presets import MODELS, check_support, design
@@ -144,8 +145,8 @@ def test_mixing_update_and_run_equals_one_batch(model):
     u = np.cos(0.3 * t)
     whole = make_estimator(model, 0.02, dwell=2.0).run(t, y, u)
     mixed = make_estimator(model, 0.02, dwell=2.0)
-    # the per-sample path switches to its generated basis step within the first block
-    assert mixed.core.n_switch < 300
+    # the pencil switches from the modulating rise's signals to the basis in the first block
+    assert mixed.n_switch < 300
     out = []
     for lo, hi, online in ((0, 300, True), (300, 800, False), (800, 1100, True), (1100, n, False)):
         if online:
@@ -158,25 +159,39 @@ def test_mixing_update_and_run_equals_one_batch(model):
 
 
 @pytest.mark.parametrize("model", MODELS)
-def test_generated_basis_step_equals_the_general_per_sample_path(model):
-    # After the rise the generated code filters the basis g, g cos, g sin; the general
-    # path filters every alpha_j^(m) g. Both are the same linear combination: the pencil
-    # Q and the accumulator G must agree to rounding, sample after sample.
+def test_the_pencil_is_the_reversed_leibniz_rule_of_the_filtered_signals(model):
+    # eq. (22-24): Q_p[r, j] = sum over the terms of group p of
+    # c sum_m (-1)^m C(n, m) (s^(e + n - m) h)(t - tau_r) * (alpha_j^(m) g), computed here
+    # from the filter bank and the modulating functions on the whole record; the kernel
+    # filters the signals alpha_j^(m) g during the rise and the basis g, g cos, g sin after
+    # it: the same linear combination, to rounding, before and after the switch.
     rng = np.random.default_rng(4)
     n = 700
     t = np.arange(n) * 0.02
     y = np.sin(0.7 * t) + 0.01 * rng.normal(size=n)
     u = np.cos(0.3 * t)
-    fast = make_estimator(model, 0.02, dwell=2.0).core
-    general = make_estimator(model, 0.02, dwell=2.0).core
-    general.n_switch = n + 1  # never leave the general path
-    assert fast.n_switch < n - 100
-    for i in range(n):
-        q_fast, g_fast = fast.step(t[i], y[i], u[i])
-        q_gen, g_gen = general.step(t[i], y[i], u[i])
-        scale = max(abs(x) for x in q_gen) or 1.0
-        np.testing.assert_allclose(q_fast, q_gen, rtol=0, atol=1e-9 * scale)
-    np.testing.assert_allclose(g_fast, g_gen, rtol=1e-9, atol=1e-12 * np.max(np.abs(g_gen)))
+    est = make_estimator(model, 0.02, dwell=2.0)
+    assert est.n_switch < n - 100
+    Q = est.pencil(t, y, u)
+    cfg, filt = est.config, est.config.filt
+    lag = [round(tau / 0.02) for tau in cfg.row_delays]
+    groups = ["", *est.unknowns]
+    ref = np.zeros_like(Q)
+    for term in est.model.terms:
+        p = groups.index(term.coef) if isinstance(term.coef, str) else 0
+        c = 1.0 if isinstance(term.coef, str) else float(term.coef)
+        g = term.evaluate(u, y)
+        for j, alpha in enumerate(cfg.alphas):
+            for m in range(term.order + 1):
+                x = alpha(t, m) * g
+                for r, (e, tau) in enumerate(cfg.rows):
+                    k = e + term.order - m
+                    f = bspline_bank(x, 0.02, filt, [k])[k]
+                    shift = lag[cfg.row_delays.index(tau)]
+                    f = np.r_[np.zeros(shift), f[: n - shift]]
+                    ref[p, r, j] += c * (-1) ** m * math.comb(term.order, m) * f
+    scale = np.max(np.abs(ref))
+    np.testing.assert_allclose(Q, ref, rtol=0, atol=1e-9 * scale)
 
 
 @pytest.mark.slow
@@ -259,12 +274,12 @@ def test_bad_data_is_rejected_and_loses_nothing():
     est = make_estimator("thermostat", 0.02)
     t = np.arange(100) * 0.02
     est.run(t, np.sin(t))
-    before = est.core.G.copy()
+    before = est.accumulator()
     with pytest.raises(EstimatorInputError, match=r"uniform.*expected 2\.0"):
         est.run(t, np.sin(t))  # restarts at t = 0 instead of continuing at 2.0 s
     with pytest.raises(EstimatorInputError, match="one length"):
         est.run(t[:3] + 2.0, np.zeros(4))
-    np.testing.assert_array_equal(est.core.G, before)
+    np.testing.assert_array_equal(est.accumulator(), before)
     assert est.n_samples == 100
     with pytest.raises(EstimatorInputError, match="needs the input"):
         make_estimator("friction-pendulum", 0.02).run(t, np.zeros(100))

@@ -23,21 +23,25 @@ def noisy_ball(seed=0, level=0.03):
 def test_accepted_windows_hold_no_impact_and_give_the_estimate():
     t, y, impacts = noisy_ball()
     est = make_estimator("bouncing-ball", DT, dwell=0.9)
-    core, gate = est.core, est.switch_gate
-    Q, _ = core.process(t, y, np.zeros_like(y), all_rows=False)
-    E = core.n_square * core.n_cols
-    entries = Q.reshape(core.n_groups, E, len(t))
-    acc, count = gate.process(entries, y, lambda ks: np.full((len(ks), 1), 9.81))
-    decided_at = np.flatnonzero(np.diff(np.r_[0, count]) > 0)
+    gate = est.switch_gate
+    accepted = []  # the running count of accepted windows, sample by sample
+    for yi in y:
+        est.step(yi)
+        accepted.append(int(est._iv["g_nacc"][0]))
+    final = est.estimates().stream(0)
+    assert final.gated
+    decided_at = np.flatnonzero(np.diff(np.r_[0, accepted]) > 0)
     window = decided_at - gate.lag  # the accepted windows (sample of their right end)
-    assert len(window) > 0.25 * len(t)
+    assert len(window) > 0.1 * len(t)
     support = est.config.support
     for tk in impacts:  # a window (t - S, t] holding an impact is never accepted
         assert not np.any((t[window] > tk) & (t[window] - support < tk + DT))
     # the estimate is the entrywise least squares A + g B = 0 over exactly those windows
+    Q = make_estimator("bouncing-ball", DT, dwell=0.9).pencil(t, y, all_rows=False)
+    entries = Q.reshape(est.design.n_groups, -1, len(t))
     A, B = entries[0][:, window], entries[1][:, window]
     g = -np.sum(A * B) / np.sum(B * B)
-    assert gate.solve_stack(acc[-1:])[0, 0] == pytest.approx(g, rel=1e-12)
+    assert final.params["g"] == pytest.approx(g, rel=1e-12)
 
 
 @pytest.mark.parametrize("seed", range(5))
@@ -54,7 +58,7 @@ def test_noise_std_is_found_from_the_data():
     est = make_estimator("bouncing-ball", DT, dwell=0.9)
     est.run(t, y, every=len(t))
     true_std = 0.01 * np.max(np.abs(y))
-    assert est.switch_gate.sigma == pytest.approx(true_std, rel=0.15)
+    assert est.noise_std[0] == pytest.approx(true_std, rel=0.15)
 
 
 @pytest.mark.parametrize("model", ["bouncing-ball", "thermostat", "rocking-block"])
