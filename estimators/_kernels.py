@@ -92,6 +92,12 @@ def g_array(code, u, y, p0, p1):
 # ------------------------------------------------------------------ filter bank
 
 
+# (-1)^m C(k, m), the comb's weights, k < 16
+_COMB = np.array(
+    [[(-1) ** m * math.comb(k, m) for m in range(16)] for k in range(16)], dtype=np.float64
+)
+
+
 def bank_depth(order: int, d: int, max_offset: int) -> int:
     """Ring depth of a bank of ``order`` boxes of ``d`` samples read ``max_offset`` back.
 
@@ -149,11 +155,9 @@ def bank_tap(ring, n, k, offset, c, d):
     mask = depth - 1
     s = n_stages - 1 - k
     total = 0.0
-    coef = 1.0
     j = n - offset
     for m in range(k + 1):
-        total += coef * ring[s, c, j & mask]
-        coef = -coef * (k - m) / (m + 1)
+        total += _COMB[k, m] * ring[s, c, j & mask]
         j -= d
     return total
 
@@ -199,21 +203,22 @@ def quartic_argmin(g00, g01, g02, g11, g12, g22):
     p = c1 - c2 * c2 / 3.0
     q = 2.0 * c2 * c2 * c2 / 27.0 - c2 * c1 / 3.0 + c0
     disc = (q / 2.0) ** 2 + (p / 3.0) ** 3
-    roots = np.empty(3)
     if disc > 0:
         sq = math.sqrt(disc)
-        roots[0] = np.cbrt(-q / 2.0 + sq) + np.cbrt(-q / 2.0 - sq) - c2 / 3.0
+        r0 = np.cbrt(-q / 2.0 + sq) + np.cbrt(-q / 2.0 - sq) - c2 / 3.0
+        r1 = r2 = math.nan
         count = 1
     else:
         r = math.sqrt(max(-p / 3.0, 0.0))
         arg = 0.0 if r == 0 else max(-1.0, min(1.0, -q / (2.0 * r * r * r)))
         phi = math.acos(arg)
-        for k in range(3):
-            roots[k] = 2 * r * math.cos((phi - 2 * math.pi * k) / 3.0) - c2 / 3.0
+        r0 = 2 * r * math.cos(phi / 3.0) - c2 / 3.0
+        r1 = 2 * r * math.cos((phi - 2 * math.pi) / 3.0) - c2 / 3.0
+        r2 = 2 * r * math.cos((phi - 4 * math.pi) / 3.0) - c2 / 3.0
         count = 3
     best, f_best = math.nan, math.inf
-    for i in range(count):
-        x = roots[i]
+    for k in range(count):
+        x = r0 if k == 0 else (r1 if k == 1 else r2)
         for _ in range(3):
             d = 3 * x * x + 2 * c2 * x + c1
             if d == 0:
@@ -447,273 +452,407 @@ def arena(arrays: dict, names: tuple[str, ...], dtype) -> tuple:
     return flat, layout, views
 
 
-@njit(inline="always")
-def _v(a, lay, k):
-    return a[lay[k, 0] : lay[k, 0] + lay[k, 1]]
-
-
-@njit(inline="always")
-def _views(ia, fa, il, fl):
-    """Every array of the arenas as 1-D views (:data:`INT_ARRAYS`, :data:`FLOAT_ARRAYS`)."""
-    iv = (
-        _v(ia, il, 0), _v(ia, il, 1), _v(ia, il, 2), _v(ia, il, 3), _v(ia, il, 4),
-        _v(ia, il, 5), _v(ia, il, 6), _v(ia, il, 7), _v(ia, il, 8), _v(ia, il, 9),
-        _v(ia, il, 10), _v(ia, il, 11), _v(ia, il, 12), _v(ia, il, 13), _v(ia, il, 14),
-        _v(ia, il, 15), _v(ia, il, 16), _v(ia, il, 17), _v(ia, il, 18), _v(ia, il, 19),
-        _v(ia, il, 20), _v(ia, il, 21), _v(ia, il, 22), _v(ia, il, 23), _v(ia, il, 24),
-    )  # fmt: skip
-    fv = (
-        _v(fa, fl, 0), _v(fa, fl, 1), _v(fa, fl, 2), _v(fa, fl, 3), _v(fa, fl, 4),
-        _v(fa, fl, 5), _v(fa, fl, 6), _v(fa, fl, 7), _v(fa, fl, 8), _v(fa, fl, 9),
-        _v(fa, fl, 10), _v(fa, fl, 11), _v(fa, fl, 12), _v(fa, fl, 13), _v(fa, fl, 14),
-        _v(fa, fl, 15), _v(fa, fl, 16), _v(fa, fl, 17), _v(fa, fl, 18), _v(fa, fl, 19),
-        _v(fa, fl, 20), _v(fa, fl, 21), _v(fa, fl, 22), _v(fa, fl, 23), _v(fa, fl, 24),
-        _v(fa, fl, 25), _v(fa, fl, 26), _v(fa, fl, 27), _v(fa, fl, 28), _v(fa, fl, 29),
-        _v(fa, fl, 30), _v(fa, fl, 31), _v(fa, fl, 32), _v(fa, fl, 33), _v(fa, fl, 34),
-    )  # fmt: skip
-    return iv, fv
-
-
 # ------------------------------------------------------------------ one sample
 
 
-@njit(inline="always")
-def _sample(i, y, u, solve, diag, f_ring, b_ring, iv, fv):
-    """One sample of stream ``i`` (steps 1-7 of the module doc).
+@njit(cache=True)
+def _process(ys, us, active, mode, every, diag, f_ring, b_ring, ia, fa, il, fl, theta_out,
+             gamma_out, zeta_out, q_out):  # fmt: skip
+    """Samples through the steps 1-7 of the module doc, one after the other.
+
+    The arrays are read and written in the arenas at their offsets: a view or an
+    unpacked array costs a reference count increment and decrement each (measured: 3 us
+    for the estimator's ~60 arrays, the cost of several samples).
 
     Args:
-        i: The stream.
-        y: Its output sample (NaN: held at the previous one, 0 before the first).
-        u: Its input sample (NaN: held).
-        solve: Compute the running estimate (otherwise the outputs keep their values).
-        diag: Also build the rows of the rectangular pencil (``Q`` of every row) and
-            ``gamma``, ``zeta`` (with the estimate in force).
+        ys: Output samples (NaN: held at the previous one, 0 before the first).
+        us: Input samples (NaN: held).
+        active: ``mode`` 0: whether stream ``k`` takes its sample ``ys[k]``.
+        mode: 0: one sample of each stream ``k`` (the estimate after each); 1: the
+            samples of stream 0, in order (the estimate at the sample indices that
+            ``every`` divides and at the last, written to ``theta_out``; with ``diag``
+            also ``gamma_out``, ``zeta_out`` and the pencil of every row, ``q_out``).
+        every: See ``mode``.
+        diag: Also build the rows of the rectangular pencil and ``gamma``, ``zeta``.
         f_ring: The rings of the rise's bank, ``(N, N_filter + 1, C_full, depth)``.
         b_ring: The rings of the basis bank, ``(N, N_filter + 1, C_basis, depth)``.
-        iv: The int arrays (:func:`_views`).
-        fv: The float arrays; ``w_q``, ``(n_groups R J,)``, holds this sample's pencil
-            on return.
+        ia: The int arena (:data:`INT_ARRAYS`).
+        fa: The float arena (:data:`FLOAT_ARRAYS`).
+        il: The int arena's layout (offset, size of each array).
+        fl: The float arena's layout.
+        theta_out: ``(n, P)`` (``mode`` 1).
+        gamma_out: ``(n,)`` (``mode`` 1 with ``diag``).
+        zeta_out: ``(n,)`` (``mode`` 1 with ``diag``).
+        q_out: ``(n, n_groups R J)`` (``mode`` 1 with ``diag``).
     """
-    (
-        n_arr, n_missing, g_nacc, g_last, g_ntail, g_nblock, g_nmed, ident, gated,
-        g_code, f_label, f_j, f_m, b_label, b_trig, f_taps, b_taps, f_cq, f_ct, b_cq,
-        b_ct, minors, monos, lin_index, sc,
-    ) = iv  # fmt: skip
-    (
-        last_y, last_u, Gu, f_w, b_w, g_acc, g_pend, g_tail, g_block, g_med, g_sigma,
-        g_theta, g_limit, theta, se, value, rel, gamma, zeta, g_par, alpha_tab, omega,
-        power, noise_gram, fsc, q, gv, xb, xf, tv, th, ss, v, th_prev, trig,
-    ) = fv  # fmt: skip
-    d, n_switch, min_samples = sc[0], sc[1], sc[2]
-    f_nsq, b_nsq, f_csq, b_csq = sc[3], sc[4], sc[5], sc[6]
-    n_groups, n_rows, n_sq, n_cols = sc[7], sc[8], sc[9], sc[10]
-    gate_on, gate_S, gate_lag, gate_min, top1 = sc[11] != 0, sc[12], sc[13], sc[14], sc[15]
-    half_dt, rtol, dt, c2 = fsc[0], fsc[1], fsc[2], fsc[3]
+    # offsets and sizes of the arrays in the arenas (no views: no reference counting)
+    o_n_arr = il[0, 0]
+    o_n_missing = il[1, 0]
+    o_g_nacc = il[2, 0]
+    o_g_last = il[3, 0]
+    o_g_ntail = il[4, 0]
+    o_g_nblock = il[5, 0]
+    o_g_nmed = il[6, 0]
+    o_ident = il[7, 0]
+    o_gated = il[8, 0]
+    o_g_code = il[9, 0]
+    s_g_code = il[9, 1]
+    o_f_label = il[10, 0]
+    s_f_label = il[10, 1]
+    o_f_j = il[11, 0]
+    o_f_m = il[12, 0]
+    o_b_label = il[13, 0]
+    s_b_label = il[13, 1]
+    o_b_trig = il[14, 0]
+    o_f_taps = il[15, 0]
+    s_f_taps = il[15, 1]
+    o_b_taps = il[16, 0]
+    s_b_taps = il[16, 1]
+    o_f_cq = il[17, 0]
+    s_f_cq = il[17, 1]
+    o_f_ct = il[18, 0]
+    o_b_cq = il[19, 0]
+    s_b_cq = il[19, 1]
+    o_b_ct = il[20, 0]
+    o_minors = il[21, 0]
+    s_minors = il[21, 1]
+    o_monos = il[22, 0]
+    s_monos = il[22, 1]
+    o_lin_index = il[23, 0]
+    s_lin_index = il[23, 1]
+    o_sc = il[24, 0]
+    o_last_y = fl[0, 0]
+    o_last_u = fl[1, 0]
+    o_Gu = fl[2, 0]
+    o_f_w = fl[3, 0]
+    o_b_w = fl[4, 0]
+    o_g_acc = fl[5, 0]
+    o_g_pend = fl[6, 0]
+    o_g_tail = fl[7, 0]
+    o_g_block = fl[8, 0]
+    o_g_med = fl[9, 0]
+    o_g_sigma = fl[10, 0]
+    o_g_theta = fl[11, 0]
+    o_g_limit = fl[12, 0]
+    o_theta = fl[13, 0]
+    o_se = fl[14, 0]
+    o_value = fl[15, 0]
+    o_rel = fl[16, 0]
+    o_gamma = fl[17, 0]
+    o_zeta = fl[18, 0]
+    o_g_par = fl[19, 0]
+    o_alpha_tab = fl[20, 0]
+    o_omega = fl[21, 0]
+    s_omega = fl[21, 1]
+    o_power = fl[22, 0]
+    o_noise_gram = fl[23, 0]
+    o_fsc = fl[24, 0]
+    o_q = fl[25, 0]
+    s_q = fl[25, 1]
+    o_gv = fl[26, 0]
+    o_xb = fl[27, 0]
+    s_xb = fl[27, 1]
+    o_xf = fl[28, 0]
+    s_xf = fl[28, 1]
+    o_tv = fl[29, 0]
+    o_th = fl[30, 0]
+    o_ss = fl[31, 0]
+    o_v = fl[32, 0]
+    o_th_prev = fl[33, 0]
+    o_trig = fl[34, 0]
+    xb = fa[o_xb : o_xb + s_xb]
+    xf = fa[o_xf : o_xf + s_xf]
+    d, n_switch, min_samples = ia[o_sc + 0], ia[o_sc + 1], ia[o_sc + 2]
+    f_nsq, b_nsq, f_csq, b_csq = ia[o_sc + 3], ia[o_sc + 4], ia[o_sc + 5], ia[o_sc + 6]
+    n_groups, n_rows, n_sq, n_cols = ia[o_sc + 7], ia[o_sc + 8], ia[o_sc + 9], ia[o_sc + 10]
+    gate_on, gate_S, gate_lag, gate_min, top1 = (
+        ia[o_sc + 11] != 0,
+        ia[o_sc + 12],
+        ia[o_sc + 13],
+        ia[o_sc + 14],
+        ia[o_sc + 15],
+    )
+    half_dt, rtol, dt, c2 = fa[o_fsc + 0], fa[o_fsc + 1], fa[o_fsc + 2], fa[o_fsc + 3]
     P = n_groups - 1
     E = n_sq * n_cols
     RJ = n_rows * n_cols
-    n_lab = g_code.shape[0]
-    M = monos.shape[0] // 2
+    n_lab = s_g_code
+    M = s_monos // 2
     mG = M * (M + 1) // 2
     n_pairs = n_groups * (n_groups + 1) // 2
     width = n_groups * E
-    n = n_arr[i]
-    # 1. the held samples and the model functions
-    if not math.isfinite(y):
-        n_missing[i] += 1
-        y = 0.0 if math.isnan(last_y[i]) else last_y[i]
-    if not math.isfinite(u):
-        u = last_u[i]
-    last_y[i] = y
-    last_u[i] = u
-    for lab in range(n_lab):
-        o = 2 * (i * n_lab + lab)
-        gv[lab] = g_value(g_code[lab], u, y, g_par[o], g_par[o + 1])
-    t = n * dt
-    # 2-4. the banks and the pencil (eq. 14, 22-27); trig[2 f], trig[2 f + 1]: the
-    # cosine and sine of frequency f, trig[-1] = 1 (b_trig indexes them)
-    n_freq = omega.shape[0]
-    for f in range(n_freq):
-        trig[2 * f] = math.cos(omega[f] * t)
-        trig[2 * f + 1] = math.sin(omega[f] * t)
-    trig[2 * n_freq] = 1.0
-    for e in range(q.shape[0]):
-        q[e] = 0.0
-    for c in range(b_label.shape[0]):
-        xb[c] = trig[b_trig[c]] * gv[b_label[c]]
-    ring_b = b_ring[i]
-    bank_advance(ring_b, n, xb, d, half_dt)
-    if n < n_switch:
-        n_cols_t = n_cols * top1
-        for c in range(f_label.shape[0]):
-            xf[c] = alpha_tab[n * n_cols_t + f_j[c] * top1 + f_m[c]] * gv[f_label[c]]
-        ring_f = f_ring[i]
-        bank_advance(ring_f, n, xf, d, half_dt)
-        n_taps = f_taps.shape[0] // 3 if diag else f_nsq
-        for k in range(n_taps):
-            tv[k] = bank_tap(ring_f, n, f_taps[3 * k], f_taps[3 * k + 1], f_taps[3 * k + 2], d)
-        n_comb = f_cq.shape[0] if diag else f_csq
-        base = i * f_cq.shape[0]
-        for k in range(n_comb):
-            q[f_cq[k]] += f_w[base + k] * tv[f_ct[k]]
-    else:
-        n_taps = b_taps.shape[0] // 3 if diag else b_nsq
-        for k in range(n_taps):
-            tv[k] = bank_tap(ring_b, n, b_taps[3 * k], b_taps[3 * k + 1], b_taps[3 * k + 2], d)
-        n_comb = b_cq.shape[0] if diag else b_csq
-        base = i * b_cq.shape[0]
-        for k in range(n_comb):
-            q[b_cq[k]] += b_w[base + k] * tv[b_ct[k]]
-    G = Gu[i * mG : (i + 1) * mG]
-    # the minors' estimate before this sample, for the gate's refresh
-    refresh = gate_on and n % gate_S == 0
-    if refresh:
-        _minors_theta(G, monos, lin_index, P, th_prev)
-    # 5. the minors and G (eq. 28, 41-42)
-    for mi in range(minors.shape[0] // 4):
-        r1, r2, c1, c2_ = minors[4 * mi], minors[4 * mi + 1], minors[4 * mi + 2], minors[4 * mi + 3]
-        a11, a22 = r1 * n_cols + c1, r2 * n_cols + c2_
-        a12, a21 = r1 * n_cols + c2_, r2 * n_cols + c1
-        for b in range(M):
-            o1, o2 = monos[2 * b] * RJ, monos[2 * b + 1] * RJ
-            if o1 == o2:
-                v[b] = q[o1 + a11] * q[o1 + a22] - q[o1 + a12] * q[o1 + a21]
-            else:
-                v[b] = (
-                    q[o1 + a11] * q[o2 + a22]
-                    + q[o2 + a11] * q[o1 + a22]
-                    - q[o1 + a12] * q[o2 + a21]
-                    - q[o2 + a12] * q[o1 + a21]
-                )
-        a = 0
-        for b1 in range(M):
-            vb = v[b1]
-            for b2 in range(b1, M):
-                G[a] += vb * v[b2]
-                a += 1
-    # 6. the switch gate (:mod:`.gate`)
-    if gate_on:
-        if refresh:
-            # close the support's block of |4th differences|; refresh sigma and theta
-            nb = g_nblock[i]
-            if nb > 0:
-                g_med[i * NOISE_SUPPORTS + g_nmed[i] % NOISE_SUPPORTS] = np.median(
-                    g_block[i * gate_S : i * gate_S + nb]
-                )
-                g_nmed[i] += 1
-            g_nblock[i] = 0
-            km = min(g_nmed[i], NOISE_SUPPORTS)
-            if km > 0:
-                sigma = np.median(g_med[i * NOISE_SUPPORTS : i * NOISE_SUPPORTS + km]) / MAD
-            else:
-                sigma = math.nan
-            g_sigma[i] = sigma
-            quad = 0.0
-            for p in range(n_groups):
-                tp = 1.0 if p == 0 else th_prev[p - 1]
-                for r in range(n_groups):
-                    tr = 1.0 if r == 0 else th_prev[r - 1]
-                    quad += tp * noise_gram[p * n_groups + r] * tr
-            for p in range(P):
-                g_theta[i * P + p] = th_prev[p]
-            g_limit[i] = c2 * sigma * sigma * quad
-        # the flag test on ||P(theta, t)||^2
-        g2 = 0.0
-        for e in range(E):
-            pv = q[e]
-            for p in range(P):
-                pv += g_theta[i * P + p] * q[(p + 1) * RJ + e]
-            g2 += pv * pv
-        if not g2 <= g_limit[i]:
-            g_last[i] = n
-        # the window decided now (lag samples old), then this one joins the pending ring
-        slot = (i * gate_lag + n % gate_lag) * width
-        pend = g_pend[slot : slot + width]
-        if n >= gate_lag and g_last[i] < n - 2 * gate_lag:
-            a = 0
-            for p in range(n_groups):
-                for r in range(p, n_groups):
-                    acc = 0.0
-                    for e in range(E):
-                        acc += pend[p * E + e] * pend[r * E + e]
-                    g_acc[i * n_pairs + a] += acc
-                    a += 1
-            g_nacc[i] += 1
-        for p in range(n_groups):
-            for e in range(E):
-                pend[p * E + e] = q[p * RJ + e]
-        # the 4th difference of the held samples
-        nt = g_ntail[i]
-        tail = g_tail[4 * i : 4 * i + 4]
-        if nt >= 4:
-            nb = g_nblock[i]
-            if nb < gate_S:
-                g_block[i * gate_S + nb] = abs(
-                    y - 4.0 * tail[(nt - 1) % 4] + 6.0 * tail[(nt - 2) % 4]
-                    - 4.0 * tail[(nt - 3) % 4] + tail[(nt - 4) % 4]
-                )  # fmt: skip
-                g_nblock[i] = nb + 1
-        tail[nt % 4] = y
-        g_ntail[i] = nt + 1
-    n_arr[i] = n + 1
-    # 7. the estimate
-    if solve:
-        ready = gate_on and g_nacc[i] >= gate_min
-        gated[i] = 1 if ready else 0
-        if ready:
-            _gate_solve(g_acc[i * n_pairs : (i + 1) * n_pairs], g_nacc[i], n_groups, E, th, ss)
-        elif P == 1:
-            x = quartic_argmin(G[0], G[1], G[2], G[3], G[4], G[5])
-            th[0] = x
-            n_eq = max((n + 1) * (minors.shape[0] // 4) - 1, 1)
-            ss[0] = math.inf
-            if x == x:
-                f = G[0] + x * (2 * G[1] + x * ((2 * G[2] + G[3]) + x * (2 * G[4] + x * G[5])))
-                normal = G[3] + x * (4 * G[4] + 4 * x * G[5])
-                if normal != 0:
-                    var = (f / n_eq) / normal
-                    if math.isfinite(var):
-                        ss[0] = math.sqrt(max(var, 0.0))
+    n_steps = ys.shape[0]
+    for kk in range(n_steps):
+        if mode == 0:
+            if not active[kk]:
+                continue
+            i = kk
+            solve = True
         else:
-            n_eq = max((n + 1) * (minors.shape[0] // 4) - P, 1)
-            minors_solve(G, monos, lin_index, float(n_eq), th, ss)
-        ok = n + 1 >= min_samples
-        for p in range(P):
-            x = th[p]
-            theta[i * P + p] = x
-            se[i * P + p] = ss[p]
-            r = (ss[p] / abs(x) if x != 0 else math.inf) * abs(power[p])
-            rel[i * P + p] = r
-            if power[p] == 1.0:
-                value[i * P + p] = x
-            elif x == 0:
-                value[i * P + p] = math.inf
-            else:
-                value[i * P + p] = x ** power[p]
-            ok = ok and math.isfinite(x) and r < rtol
-        ident[i] = 1 if ok else 0
-    # gamma and zeta of P(theta, t) on the square rows (eq. 25, 15)
-    if solve or diag:
-        sq = 0.0
-        den = 0.0
-        cross = 0.0
-        p0 = 0.0
-        for r in range(n_sq):
-            for j in range(n_cols):
-                e = r * n_cols + j
-                pv = q[e]
+            i = 0
+            solve = (ia[o_n_arr + 0] % every == 0) or kk == n_steps - 1
+        y = ys[kk]
+        u = us[kk]
+        n = ia[o_n_arr + i]
+        # 1. the held samples and the model functions
+        if not math.isfinite(y):
+            ia[o_n_missing + i] += 1
+            y = 0.0 if math.isnan(fa[o_last_y + i]) else fa[o_last_y + i]
+        if not math.isfinite(u):
+            u = fa[o_last_u + i]
+        fa[o_last_y + i] = y
+        fa[o_last_u + i] = u
+        for lab in range(n_lab):
+            o = 2 * (i * n_lab + lab)
+            fa[o_gv + lab] = g_value(ia[o_g_code + lab], u, y, fa[o_g_par + o], fa[o_g_par + o + 1])
+        t = n * dt
+        # 2-4. the banks and the pencil (eq. 14, 22-27); trig[2 f], trig[2 f + 1]: the
+        # cosine and sine of frequency f, trig[-1] = 1 (b_trig indexes them)
+        n_freq = s_omega
+        for f in range(n_freq):
+            fa[o_trig + 2 * f] = math.cos(fa[o_omega + f] * t)
+            fa[o_trig + 2 * f + 1] = math.sin(fa[o_omega + f] * t)
+        fa[o_trig + 2 * n_freq] = 1.0
+        for e in range(s_q):
+            fa[o_q + e] = 0.0
+        for c in range(s_b_label):
+            xb[c] = fa[o_trig + ia[o_b_trig + c]] * fa[o_gv + ia[o_b_label + c]]
+        ring_b = b_ring[i]
+        bank_advance(ring_b, n, xb, d, half_dt)
+        if n < n_switch:
+            n_cols_t = n_cols * top1
+            for c in range(s_f_label):
+                xf[c] = (
+                    fa[o_alpha_tab + n * n_cols_t + ia[o_f_j + c] * top1 + ia[o_f_m + c]]
+                    * fa[o_gv + ia[o_f_label + c]]
+                )
+            ring_f = f_ring[i]
+            bank_advance(ring_f, n, xf, d, half_dt)
+            n_taps = s_f_taps // 3 if diag else f_nsq
+            for k in range(n_taps):
+                fa[o_tv + k] = bank_tap(
+                    ring_f,
+                    n,
+                    ia[o_f_taps + 3 * k],
+                    ia[o_f_taps + 3 * k + 1],
+                    ia[o_f_taps + 3 * k + 2],
+                    d,
+                )
+            n_comb = s_f_cq if diag else f_csq
+            base = i * s_f_cq
+            for k in range(n_comb):
+                fa[o_q + ia[o_f_cq + k]] += fa[o_f_w + base + k] * fa[o_tv + ia[o_f_ct + k]]
+        else:
+            n_taps = s_b_taps // 3 if diag else b_nsq
+            for k in range(n_taps):
+                fa[o_tv + k] = bank_tap(
+                    ring_b,
+                    n,
+                    ia[o_b_taps + 3 * k],
+                    ia[o_b_taps + 3 * k + 1],
+                    ia[o_b_taps + 3 * k + 2],
+                    d,
+                )
+            n_comb = s_b_cq if diag else b_csq
+            base = i * s_b_cq
+            for k in range(n_comb):
+                fa[o_q + ia[o_b_cq + k]] += fa[o_b_w + base + k] * fa[o_tv + ia[o_b_ct + k]]
+        oG = o_Gu + i * mG
+        # the minors' estimate before this sample, for the gate's refresh
+        refresh = gate_on and n % gate_S == 0
+        if refresh:
+            _minors_theta(
+                fa[oG : oG + mG],
+                ia[o_monos : o_monos + s_monos],
+                ia[o_lin_index : o_lin_index + s_lin_index],
+                P,
+                fa[o_th_prev : o_th_prev + P],
+            )
+        # 5. the minors and G (eq. 28, 41-42)
+        for mi in range(s_minors // 4):
+            r1, r2, c1, c2_ = (
+                ia[o_minors + 4 * mi],
+                ia[o_minors + 4 * mi + 1],
+                ia[o_minors + 4 * mi + 2],
+                ia[o_minors + 4 * mi + 3],
+            )
+            a11, a22 = r1 * n_cols + c1, r2 * n_cols + c2_
+            a12, a21 = r1 * n_cols + c2_, r2 * n_cols + c1
+            for b in range(M):
+                o1, o2 = ia[o_monos + 2 * b] * RJ, ia[o_monos + 2 * b + 1] * RJ
+                if o1 == o2:
+                    fa[o_v + b] = (
+                        fa[o_q + o1 + a11] * fa[o_q + o1 + a22]
+                        - fa[o_q + o1 + a12] * fa[o_q + o1 + a21]
+                    )
+                else:
+                    fa[o_v + b] = (
+                        fa[o_q + o1 + a11] * fa[o_q + o2 + a22]
+                        + fa[o_q + o2 + a11] * fa[o_q + o1 + a22]
+                        - fa[o_q + o1 + a12] * fa[o_q + o2 + a21]
+                        - fa[o_q + o2 + a12] * fa[o_q + o1 + a21]
+                    )
+            a = 0
+            for b1 in range(M):
+                vb = fa[o_v + b1]
+                for b2 in range(b1, M):
+                    fa[oG + a] += vb * fa[o_v + b2]
+                    a += 1
+        # 6. the switch gate (:mod:`.gate`)
+        if gate_on:
+            if refresh:
+                # close the support's block of |4th differences|; refresh sigma and theta
+                nb = ia[o_g_nblock + i]
+                if nb > 0:
+                    ob = o_g_block + i * gate_S
+                    fa[o_g_med + i * NOISE_SUPPORTS + ia[o_g_nmed + i] % NOISE_SUPPORTS] = (
+                        np.median(fa[ob : ob + nb])
+                    )
+                    ia[o_g_nmed + i] += 1
+                ia[o_g_nblock + i] = 0
+                km = min(ia[o_g_nmed + i], NOISE_SUPPORTS)
+                if km > 0:
+                    om = o_g_med + i * NOISE_SUPPORTS
+                    sigma = np.median(fa[om : om + km]) / MAD
+                else:
+                    sigma = math.nan
+                fa[o_g_sigma + i] = sigma
+                quad = 0.0
+                for p in range(n_groups):
+                    tp = 1.0 if p == 0 else fa[o_th_prev + p - 1]
+                    for r in range(n_groups):
+                        tr = 1.0 if r == 0 else fa[o_th_prev + r - 1]
+                        quad += tp * fa[o_noise_gram + p * n_groups + r] * tr
                 for p in range(P):
-                    x = theta[i * P + p]
-                    if x == x:
-                        pv += x * q[(p + 1) * RJ + e]
-                sq += pv * pv
-                if j == 0:
-                    p0 = pv
-                elif j == 1:
-                    den += pv * pv
-                    cross += p0 * pv
-        gamma[i] = math.sqrt(sq)
-        zeta[i] = cross / den if (sq > 0 and den != 0) else math.nan
+                    fa[o_g_theta + i * P + p] = fa[o_th_prev + p]
+                fa[o_g_limit + i] = c2 * sigma * sigma * quad
+            # the flag test on ||P(theta, t)||^2
+            g2 = 0.0
+            for e in range(E):
+                pv = fa[o_q + e]
+                for p in range(P):
+                    pv += fa[o_g_theta + i * P + p] * fa[o_q + (p + 1) * RJ + e]
+                g2 += pv * pv
+            if not g2 <= fa[o_g_limit + i]:
+                ia[o_g_last + i] = n
+            # the window decided now (lag samples old), then this one joins the pending ring
+            po = o_g_pend + (i * gate_lag + n % gate_lag) * width
+            if n >= gate_lag and ia[o_g_last + i] < n - 2 * gate_lag:
+                a = 0
+                for p in range(n_groups):
+                    for r in range(p, n_groups):
+                        acc = 0.0
+                        for e in range(E):
+                            acc += fa[po + p * E + e] * fa[po + r * E + e]
+                        fa[o_g_acc + i * n_pairs + a] += acc
+                        a += 1
+                ia[o_g_nacc + i] += 1
+            for p in range(n_groups):
+                for e in range(E):
+                    fa[po + p * E + e] = fa[o_q + p * RJ + e]
+            # the 4th difference of the held samples
+            nt = ia[o_g_ntail + i]
+            ot = o_g_tail + 4 * i
+            if nt >= 4:
+                nb = ia[o_g_nblock + i]
+                if nb < gate_S:
+                    fa[o_g_block + i * gate_S + nb] = abs(
+                        y - 4.0 * fa[ot + (nt - 1) % 4] + 6.0 * fa[ot + (nt - 2) % 4]
+                        - 4.0 * fa[ot + (nt - 3) % 4] + fa[ot + (nt - 4) % 4]
+                    )  # fmt: skip
+                    ia[o_g_nblock + i] = nb + 1
+            fa[ot + nt % 4] = y
+            ia[o_g_ntail + i] = nt + 1
+        ia[o_n_arr + i] = n + 1
+        # 7. the estimate
+        if solve:
+            ready = gate_on and ia[o_g_nacc + i] >= gate_min
+            ia[o_gated + i] = 1 if ready else 0
+            if ready:
+                oa = o_g_acc + i * n_pairs
+                _gate_solve(
+                    fa[oa : oa + n_pairs],
+                    ia[o_g_nacc + i],
+                    n_groups,
+                    E,
+                    fa[o_th : o_th + P],
+                    fa[o_ss : o_ss + P],
+                )
+            elif P == 1:
+                g0, g1, g2, g3, g4, g5 = (
+                    fa[oG],
+                    fa[oG + 1],
+                    fa[oG + 2],
+                    fa[oG + 3],
+                    fa[oG + 4],
+                    fa[oG + 5],
+                )
+                x = quartic_argmin(g0, g1, g2, g3, g4, g5)
+                fa[o_th + 0] = x
+                n_eq = max((n + 1) * (s_minors // 4) - 1, 1)
+                fa[o_ss + 0] = math.inf
+                if x == x:
+                    f = g0 + x * (2 * g1 + x * ((2 * g2 + g3) + x * (2 * g4 + x * g5)))
+                    normal = g3 + x * (4 * g4 + 4 * x * g5)
+                    if normal != 0:
+                        var = (f / n_eq) / normal
+                        if math.isfinite(var):
+                            fa[o_ss + 0] = math.sqrt(max(var, 0.0))
+            else:
+                n_eq = max((n + 1) * (s_minors // 4) - P, 1)
+                minors_solve(
+                    fa[oG : oG + mG],
+                    ia[o_monos : o_monos + s_monos],
+                    ia[o_lin_index : o_lin_index + s_lin_index],
+                    float(n_eq),
+                    fa[o_th : o_th + P],
+                    fa[o_ss : o_ss + P],
+                )
+            ok = n + 1 >= min_samples
+            for p in range(P):
+                x = fa[o_th + p]
+                fa[o_theta + i * P + p] = x
+                fa[o_se + i * P + p] = fa[o_ss + p]
+                r = (fa[o_ss + p] / abs(x) if x != 0 else math.inf) * abs(fa[o_power + p])
+                fa[o_rel + i * P + p] = r
+                if fa[o_power + p] == 1.0:
+                    fa[o_value + i * P + p] = x
+                elif x == 0:
+                    fa[o_value + i * P + p] = math.inf
+                else:
+                    fa[o_value + i * P + p] = x ** fa[o_power + p]
+                ok = ok and math.isfinite(x) and r < rtol
+            ia[o_ident + i] = 1 if ok else 0
+        # gamma and zeta of P(theta, t) on the square rows (eq. 25, 15)
+        if solve or diag:
+            sq = 0.0
+            den = 0.0
+            cross = 0.0
+            p0 = 0.0
+            for r in range(n_sq):
+                for j in range(n_cols):
+                    e = r * n_cols + j
+                    pv = fa[o_q + e]
+                    for p in range(P):
+                        x = fa[o_theta + i * P + p]
+                        if x == x:
+                            pv += x * fa[o_q + (p + 1) * RJ + e]
+                    sq += pv * pv
+                    if j == 0:
+                        p0 = pv
+                    elif j == 1:
+                        den += pv * pv
+                        cross += p0 * pv
+            fa[o_gamma + i] = math.sqrt(sq)
+            fa[o_zeta + i] = cross / den if (sq > 0 and den != 0) else math.nan
+        if mode == 1:
+            for p in range(P):
+                theta_out[kk, p] = fa[o_theta + p]
+            if diag:
+                gamma_out[kk] = fa[o_gamma + 0]
+                zeta_out[kk] = fa[o_zeta + 0]
+                for e in range(s_q):
+                    q_out[kk, e] = fa[o_q + e]
 
 
 @njit(cache=True)
@@ -769,36 +908,15 @@ def _gate_solve(acc, n_acc, n_groups, E, th, ss):
 
 @njit(cache=True)
 def core_step(y, u, active, f_ring, b_ring, ia, fa, il, fl):
-    """One sample of every active stream ``i`` (``y[i]``, ``u[i]``): :func:`_sample`."""
-    iv, fv = _views(ia, fa, il, fl)
-    for i in range(y.shape[0]):
-        if active[i]:
-            _sample(i, y[i], u[i], True, False, f_ring, b_ring, iv, fv)
+    """One sample of every active stream ``i`` (``y[i]``, ``u[i]``): :func:`_process`."""
+    e1 = np.empty((0, 1))
+    e0 = np.empty(0)
+    _process(y, u, active, 0, 1, False, f_ring, b_ring, ia, fa, il, fl, e1, e0, e0, e1)
 
 
 @njit(cache=True)
 def core_run(y, u, every, diag, f_ring, b_ring, ia, fa, il, fl, theta_out, gamma_out, zeta_out,
              q_out):  # fmt: skip
-    """Samples ``y[s]``, ``u[s]`` of stream 0, one after the other (:func:`_sample`).
-
-    The running estimate is computed at the samples whose index ``n`` is a multiple of
-    ``every`` and at the last one; ``theta_out`` ``(n, P)`` holds it at each sample
-    (the previous one held in between; NaN before the first). With ``diag``, also
-    ``gamma_out``, ``zeta_out`` ``(n,)`` and the pencil of every row, ``q_out``
-    ``(n, n_groups R J)``.
-    """
-    iv, fv = _views(ia, fa, il, fl)
-    n_arr = iv[0]
-    theta, gamma, zeta, q = fv[13], fv[17], fv[18], fv[25]
-    n_samples = y.shape[0]
-    P = theta_out.shape[1]
-    for s in range(n_samples):
-        solve = (n_arr[0] % every == 0) or s == n_samples - 1
-        _sample(0, y[s], u[s], solve, diag, f_ring, b_ring, iv, fv)
-        for p in range(P):
-            theta_out[s, p] = theta[p]
-        if diag:
-            gamma_out[s] = gamma[0]
-            zeta_out[s] = zeta[0]
-            for e in range(q.shape[0]):
-                q_out[s, e] = q[e]
+    """Samples ``y[s]``, ``u[s]`` of stream 0, one after the other (:func:`_process`)."""
+    _process(y, u, np.ones(1, dtype=np.bool_), 1, every, diag, f_ring, b_ring, ia, fa, il, fl,
+             theta_out, gamma_out, zeta_out, q_out)  # fmt: skip
