@@ -82,7 +82,11 @@ from typing import Any
 import numpy as np
 from numba import njit
 
+from impulsive_gym.estimators._cache import configure
+
 from .base import Event
+
+configure()  # a writable numba cache directory before the first @njit(cache=True) below
 
 ORDER = 12  # order K of the Taylor polynomial of x
 THETA = 0.1  # sub-step in units of 1/lambda (see the module docstring for the bound)

@@ -42,6 +42,10 @@ import math
 import numpy as np
 from numba import njit
 
+from ._cache import configure
+
+configure()  # a writable cache directory before the first @njit(cache=True) below
+
 # ------------------------------------------------------------------ model functions
 
 G_Y = 0  # g = y
@@ -107,7 +111,7 @@ def bank_depth(order: int, d: int, max_offset: int) -> int:
     return 1 << (need - 1).bit_length()
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def bank_advance(ring, n, x, d, half_dt):
     r"""One sample ``n`` of every channel of a B-spline bank (:mod:`.filters`, eq. 22-24).
 
@@ -143,7 +147,7 @@ def bank_advance(ring, n, x, d, half_dt):
             ring[j + 1, c, i] = z
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def bank_tap(ring, n, k, offset, c, d):
     """``((s^k h) * x_c)`` at sample ``n - offset``: the ``k``-fold comb of stage ``N - k``.
 

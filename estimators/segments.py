@@ -54,6 +54,10 @@ from collections.abc import Sequence
 import numpy as np
 from numba import njit
 
+from ._cache import configure
+
+configure()  # a writable cache directory before the first @njit(cache=True) below
+
 # Model codes of the kernels' right-hand side.
 THERMOSTAT, BALL, BALL_FORCED, PENDULUM, BLOCK = 0, 1, 2, 3, 4
 
