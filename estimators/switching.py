@@ -1,7 +1,13 @@
-r"""Switch detection from the filtered residual, with a threshold set by the data's own noise.
+r"""Switch and event detection on ``N`` streams at once, in O(1) a sample over bounded rings.
 
-With the coefficients known (the stage-1 estimate), the class-(8) model filtered by a
-B-spline kernel ``h`` **without** modulating function (``alpha = 1``) leaves the residual
+Three detectors, one set of compiled kernels (:func:`detect_run`, :func:`detect_start`,
+:func:`detect_finish`) over the state arrays of ``N`` independent streams, owned by
+:class:`StreamDetector`; the batch functions of this module run the same kernels over a
+whole record (one stream), so online == batch == vector by construction.
+
+**Matched filter** (thermostat, ball). With the coefficients known (the stage-1
+estimate), the class-(8) model filtered by a B-spline kernel ``h`` **without**
+modulating function (``alpha = 1``) leaves the residual
 
 .. math::
 
@@ -13,22 +19,47 @@ wherever a switch lies in the window (eq. 14 with ``alpha = 1``). A matched filt
 is symmetric); its noise std follows from the noise std of ``y`` and the composite
 kernel (the residual's linear response to one sample of ``y``, correlated with ``h``).
 A switch is declared where ``|m| / std(m)`` exceeds the threshold and is the largest
-within half a support (the kernel's autocorrelation has no side lobes, so two switches
-half a support apart are still told apart); the instant is timed to sub-sample
-precision by a parabola through the three samples around the peak. Windows reaching
-before the first sample are left out, and near the ends the matched filter uses the
-part of ``h`` inside the record, so switches close to either end are still seen.
-:class:`OnlineSwitchDetector` gives the same instants on a stream, each as soon as its
-window has passed.
+within half a support ``w`` (the kernel's autocorrelation has no side lobes, so two
+switches half a support apart are still told apart); the instant is timed to
+sub-sample precision by a parabola through the three samples around the peak. Windows
+reaching before the first sample are left out, and at the end of a record
+(:meth:`StreamDetector.finish`) the matched filter uses the part of ``h`` inside the
+record, so switches close to either end are still seen. On a stream an instant is
+decided once its window has passed: positions are decided in blocks of ``w``, the block
+``[j, j + w)`` once ``j + L + 2 w`` samples are in (``L`` the support in samples).
 
 Because ``alpha = 1`` has no zeros, there is no blind spot: the seed's ``zeta(t) =
-alpha_1(t_k) / alpha_2(t_k)`` is undefined wherever ``alpha(t_k) = 0``; this detector
-does not use ``zeta``.
+alpha_1(t_k) / alpha_2(t_k)`` (eq. 15) is undefined wherever ``alpha(t_k) = 0``; this
+detector does not use ``zeta``.
 
-The noise std of ``y`` is estimated from the data alone: the median absolute fourth
-difference (the smooth signal's fourth differences are negligible at these rates, and
-the few windows holding a switch do not move a median), ``sigma = MAD / 0.6745 /
-sqrt(70)``.
+**Events of the output** (rocking block: ``theta = 0``; friction pendulum: ``y' = 0``,
+eq. 36). The local mean (``"zero"``) or the slope of a local line (``"extremum"``) over
+``+-L`` samples, ``v_c = sum_m k_m y_{c - L + m}``, is classified at each centre ``c``
+as significantly positive, negative (beyond ``threshold`` times its noise std
+``sigma ||k||``) or neither; between two consecutive significant centres of opposite
+signs lies an event, timed at a zero crossing of ``v`` (linear interpolation), the
+middle one if noise makes it cross several times. Centres are decided in blocks of
+``L // 2`` once their window is complete.
+
+**Motion gate**: whether ``y`` has moved beyond its noise: a local slope over ``+-L``
+beyond ``GATE_THRESHOLD`` of its noise stds, checked in blocks of ``L // 2`` from
+``GATE_MIN_SAMPLES`` on.
+
+**Noise std** of ``y``, from the data alone: the median absolute deviation of the
+fourth differences (the smooth signal's fourth differences are negligible at these
+rates, and the few windows holding a switch do not move a median),
+``sigma = MAD / 0.6745 / sqrt(70)``; :func:`estimate_noise_std` over a whole record, and
+on a stream per block of :data:`NOISE_BLOCK` fourth differences, ``sigma`` being the
+median of the last :data:`NOISE_BLOCKS` blocks' values (4096 samples), or, before the
+first block is complete, the value of the samples so far (floored at ``1e-9`` of the
+largest ``|y|`` of those blocks, so that a noise-free record keeps finite scores).
+
+Memory per stream (samples): the ring of ``y`` behind the local fits, ``2 L + L // 2 +
+8``; the noise blocks, ``NOISE_BLOCK + 2 NOISE_BLOCKS``; the crossing queue,
+:data:`CROSS_QUEUE`; for the matched filter, the history it replays when it starts,
+:data:`REPLAY` samples of ``y`` and ``u``, its filter bank (``(N + 1) C`` rings of about
+one support), the residual (two supports) and the scores (about two supports). Nothing
+grows with the stream.
 """
 
 from __future__ import annotations
@@ -38,20 +69,941 @@ import math
 from collections.abc import Mapping
 
 import numpy as np
+from numba import njit
 
-from .filters import BSplineFilter, bspline_bank
+from ._kernels import bank_advance, bank_depth, bank_tap, g_value
+from .filters import BSplineFilter
 from .model import ModelDescription
 
 DEFAULT_THRESHOLD = 4.5  # |m| / std(m) at a switch (7e-6 two-sided Gaussian tail)
+GATE_THRESHOLD = 6.0  # stds of the local slope that count as motion
+GATE_MIN_SAMPLES = 200  # samples before the motion gate may open (its noise estimate)
+NOISE_BLOCK = 128  # fourth differences per block of the streaming noise estimate
+NOISE_BLOCKS = 32  # blocks behind it (4096 samples)
+CROSS_QUEUE = 64  # zero crossings kept between two significant centres (exact up to 128)
+REPLAY = 2048  # samples of y and u the matched filter replays when it starts
+_MAD = 0.6744897501960817 * math.sqrt(70.0)  # median |4th difference - median| / sigma
+_INF = np.iinfo(np.int64).max // 4  # "never" as a sample count
+
+# Columns of the integer state ``iv`` (one row per stream).
+(
+    _N, _DUE, _G_OPEN, _G_NEXT, _E_NEXT, _E_LAST, _E_PREVS, _Q_HEAD, _Q_SIZE, _Q_LEN,
+    _Z_BLOCKS, _Z_FILL, _M_ON, _M_BASE, _M_M, _M_NEXT, _M_SCORED, _OUT_N,
+    _POS, _G_AT, _E_AT, _H_POS, _M_POS, _NI,
+) = range(24)  # fmt: skip
+# Columns of the float state ``fv``.
+_LAST_Y, _LAST_U, _G_VMAX, _E_PREVV, _Z_SIG, _Z_MAX, _Z_BMAX, _M_SIGMA, _M_CNORM, _NF = range(10)
+# The float parameters ``pf``.
+_DT, _NOISE, _G_LEVEL, _E_LEVEL, _M_THR, _HALF_DT, _NPF = range(7)
+# The integer parameters ``pi``: the detectors' sizes, then offsets into each stream's
+# row of ``buf`` (its rings), into ``kv`` (the fit and template weights) and into ``pi``
+# itself (the model's tables).
+(
+    _GATE, _GL, _G_EVERY, _G_FIRST, _KIND, _EL, _E_EVERY, _MF, _ML, _MW, _D, _LAG,
+    _N_TERMS, _N_CH, _N_STAGES,
+    _O_YR, _RY, _O_NZB, _B, _O_NZS, _K, _O_NZM, _O_CQ, _Q, _O_HY, _O_HU, _RH,
+    _O_COEF, _O_GPAR, _O_RR, _RR, _O_ZR, _O_WR, _RZ, _O_V, _O_SEL,
+    _O_GK, _O_EK, _O_H, _O_H2,
+    _O_TLABEL, _O_TORDER, _O_GCODE, _NPI,
+) = range(44)  # fmt: skip
+
+
+# ----------------------------------------------------------------------- noise
+
+
+@njit(cache=True)
+def _d4(y0, y1, y2, y3, y4):
+    """The fourth difference of five samples, as ``numpy.diff(y, 4)`` computes it."""
+    a, b, c, d = y1 - y0, y2 - y1, y3 - y2, y4 - y3
+    a, b, c = b - a, c - b, d - c
+    a, b = b - a, c - b
+    return b - a
+
+
+@njit(cache=True)
+def _select(a, lo, n, k):
+    """The ``k``-th smallest of ``a[lo : lo + n]``, partitioning it in place (Wirth)."""
+    left, right, k = lo, lo + n - 1, lo + k
+    while left < right:
+        x = a[k]
+        i, j = left, right
+        while i <= j:
+            while a[i] < x:
+                i += 1
+            while x < a[j]:
+                j -= 1
+            if i <= j:
+                a[i], a[j] = a[j], a[i]
+                i += 1
+                j -= 1
+        if j < k:
+            left = i
+        if k < i:
+            right = j
+    return a[k]
+
+
+@njit(cache=True)
+def _median(a, lo, n):
+    """The median of ``a[lo : lo + n]`` (``n >= 1``; reorders it), as ``numpy.median``."""
+    hi = _select(a, lo, n, n // 2)
+    if n % 2:
+        return hi
+    below = a[lo]  # the largest of the lower half, which the partition left below
+    for t in range(lo + 1, lo + n // 2):
+        below = max(below, a[t])
+    return 0.5 * (below + hi)
+
+
+@njit(cache=True)
+def _mad_sigma(d4, lo, n, work):
+    """``median |d4 - median d4| / 0.6745 / sqrt(70)`` of ``d4[lo : lo + n]``.
+
+    The noise std behind the fourth differences; ``work`` (``n`` or more) is reordered.
+    """
+    for t in range(n):
+        work[t] = d4[lo + t]
+    med = _median(work, 0, n)
+    for t in range(n):
+        work[t] = abs(work[t] - med)
+    return _median(work, 0, n) / _MAD
+
+
+@njit(cache=True)
+def noise_sigma(y):
+    """The noise std of the samples ``y`` (``(n,)``, ``n >= 5``) from their 4th differences."""
+    d4 = np.empty(y.shape[0] - 4)
+    for j in range(d4.shape[0]):
+        d4[j] = _d4(y[j], y[j + 1], y[j + 2], y[j + 3], y[j + 4])
+    return _mad_sigma(d4, 0, d4.shape[0], np.empty(d4.shape[0]))
 
 
 def estimate_noise_std(y: np.ndarray) -> float:
     """Noise std of a sampled smooth signal from its median absolute 4th difference."""
-    y = np.asarray(y, dtype=np.float64).reshape(-1)
+    y = np.ascontiguousarray(y, dtype=np.float64).reshape(-1)
     if len(y) < 10:
         raise ValueError(f"need at least 10 samples to estimate the noise, got {len(y)}")
-    d4 = np.diff(y, 4)
-    return float(np.median(np.abs(d4 - np.median(d4))) / 0.6744897501960817 / math.sqrt(70.0))
+    return float(noise_sigma(y))
+
+
+@njit(cache=True)
+def _noise_now(i, pi, iv, fv, buf):
+    """Stream ``i``'s noise std now (the blocks' median, or the first block so far)."""
+    if iv[i, _Z_BLOCKS] > 0:
+        return max(fv[i, _Z_SIG], 1e-9 * max(fv[i, _Z_MAX], fv[i, _Z_BMAX]))
+    fill = iv[i, _Z_FILL]
+    if fill < 6:  # fewer than the 10 samples of estimate_noise_std
+        return math.inf
+    o = pi[_O_NZB]
+    return max(_mad_sigma(buf[i], o, fill, buf[i, pi[_O_SEL] :]), 1e-9 * fv[i, _Z_BMAX])
+
+
+@njit(cache=True)
+def _noise_block(i, pi, iv, fv, buf):
+    """Close stream ``i``'s full block of 4th differences: the window's new noise std."""
+    K, ob, os, om = pi[_K], pi[_O_NZB], pi[_O_NZS], pi[_O_NZM]
+    b = iv[i, _Z_BLOCKS]
+    work = buf[i, pi[_O_SEL] :]
+    buf[i, os + b % K] = _mad_sigma(buf[i], ob, pi[_B], work)
+    buf[i, om + b % K] = fv[i, _Z_BMAX]
+    b += 1
+    k = min(b, K)
+    big = 0.0
+    for t in range(k):
+        work[t] = buf[i, os + t]
+        big = max(big, buf[i, om + t])
+    fv[i, _Z_SIG] = _median(work, 0, k)
+    fv[i, _Z_MAX] = big
+    fv[i, _Z_BMAX] = 0.0
+    iv[i, _Z_BLOCKS] = b
+    iv[i, _Z_FILL] = 0
+
+
+# ----------------------------------------------------------------------- local fits
+
+
+@njit(cache=True)
+def _fits(i, c_lo, c_hi, L, ok, pi, kv, buf):
+    """``v_c = sum_m k_m y_{c - L + m}`` for ``c_lo <= c <= c_hi`` into the scratch ``_O_V``.
+
+    ``kv[ok:]`` the weights; ``y`` from the mirrored ring of the stream's samples.
+    """
+    o, R, ov = pi[_O_YR], pi[_RY], pi[_O_V]
+    row = buf[i]
+    s = o + (c_lo - L) % R
+    for c in range(c_lo, c_hi + 1):
+        v = 0.0
+        for m in range(2 * L + 1):
+            v += kv[ok + m] * row[s + m]
+        row[ov + c - c_lo] = v
+        s += 1
+        if s == o + R:
+            s = o
+
+
+@njit(cache=True)
+def _emit(i, t, w, s, iv, out):
+    """Append an instant (time [s], weight, score) to stream ``i``'s outputs."""
+    k = iv[i, _OUT_N]
+    if k < out.shape[2]:
+        out[i, 0, k] = t
+        out[i, 1, k] = w
+        out[i, 2, k] = s
+    iv[i, _OUT_N] = k + 1
+
+
+@njit(cache=True)
+def _events(i, c_hi, sigma, pf, pi, kv, iv, fv, buf, out):
+    """Centres ``iv[i, _E_NEXT] .. c_hi`` of the event detector, at noise std ``sigma``.
+
+    The streaming form of the significant sign changes of ``v``: each crossing of
+    ``v`` through zero after the last significant centre is kept in a queue that holds
+    the middle one of those seen so far and the later ones (``ceil(len / 2)`` entries;
+    a full queue drops its oldest); a significant centre of the opposite sign emits the
+    queue's front, the middle crossing.
+    """
+    dt, eL = pf[_DT], pi[_EL]
+    oq, Q, ov = pi[_O_CQ], pi[_Q], pi[_O_V]
+    c_lo = max(iv[i, _E_NEXT], eL)
+    if c_hi < c_lo:
+        return
+    _fits(i, c_lo, c_hi, eL, pi[_O_EK], pi, kv, buf)
+    level = pf[_E_LEVEL] * sigma
+    last, prev_s, prev_v = iv[i, _E_LAST], iv[i, _E_PREVS], fv[i, _E_PREVV]
+    head, size, length = iv[i, _Q_HEAD], iv[i, _Q_SIZE], iv[i, _Q_LEN]
+    for c in range(c_lo, c_hi + 1):
+        v = buf[i, ov + c - c_lo]
+        s = 1 if v > 0 else (-1 if v < 0 else 0)
+        if last != 0 and s != prev_s:  # a crossing between c - 1 and c
+            frac = prev_v / (prev_v - v) if prev_v != v else 0.5
+            if size == Q:  # full: drop the oldest (the middle is then approximate)
+                head = (head + 1) % Q
+                size -= 1
+            buf[i, oq + (head + size) % Q] = (c - 1 + frac) * dt
+            size += 1
+            length += 1
+            if length % 2 == 0 and size > 1:  # the middle moves on every second one
+                head = (head + 1) % Q
+                size -= 1
+        state = 1 if v > level else (-1 if v < -level else 0)
+        if state != 0:
+            if last != 0 and state != last:
+                _emit(i, buf[i, oq + head], 0.0, abs(v) / level, iv, out)
+            last = state
+            head = size = length = 0
+        prev_v, prev_s = v, s
+    iv[i, _E_LAST], iv[i, _E_PREVS], fv[i, _E_PREVV] = last, prev_s, prev_v
+    iv[i, _Q_HEAD], iv[i, _Q_SIZE], iv[i, _Q_LEN] = head, size, length
+    iv[i, _E_NEXT] = c_hi + 1
+
+
+@njit(cache=True)
+def _gate_block(i, n, pf, pi, kv, iv, fv, buf):
+    """The motion gate's block at sample count ``n``: new slopes, and the check if due."""
+    gL, ov = pi[_GL], pi[_O_V]
+    c_lo = max(iv[i, _G_NEXT], gL)
+    _fits(i, c_lo, n - 1 - gL, gL, pi[_O_GK], pi, kv, buf)
+    vmax = fv[i, _G_VMAX]
+    for c in range(c_lo, n - gL):
+        vmax = max(vmax, abs(buf[i, ov + c - c_lo]))
+    iv[i, _G_NEXT] = n - gL
+    if n >= pi[_G_FIRST]:
+        if vmax > pf[_G_LEVEL] * _noise_now(i, pi, iv, fv, buf):
+            iv[i, _G_OPEN] = 1
+        vmax = 0.0
+    fv[i, _G_VMAX] = vmax
+
+
+# ----------------------------------------------------------------------- matched filter
+
+
+@njit(cache=True)
+def _residual_sample(ring, m, y, u, gcode, gpar, coef, t_label, t_order, d, half_dt, lag, x):
+    """The filtered residual ``sum_l c_l (s^{n_l} h) * g_l(u, y)`` at sample ``m`` (eq. 14).
+
+    Advances the bank ``ring`` (one channel per label; ``x`` scratch) by ``(y, u)``.
+    """
+    for c in range(gcode.shape[0]):
+        x[c] = g_value(gcode[c], u, y, gpar[2 * c], gpar[2 * c + 1])
+    bank_advance(ring, m, x, d, half_dt)
+    r = 0.0
+    for t in range(t_label.shape[0]):
+        r += coef[t] * bank_tap(ring, m, t_order[t], lag, t_label[t], d)
+    return r
+
+
+@njit(cache=True)
+def residual_run(y, u, gcode, gpar, coef, t_label, t_order, d, half_dt, lag, ring, out):
+    """The residual of :func:`_residual_sample` at every sample of a record (``out``)."""
+    ring[:] = 0.0
+    x = np.empty(gcode.shape[0])
+    for m in range(y.shape[0]):
+        out[m] = _residual_sample(
+            ring, m, y[m], u[m], gcode, gpar, coef, t_label, t_order, d, half_dt, lag, x
+        )
+
+
+@njit(cache=True)
+def _scores(i, j_lo, j_hi, m_end, pi, kv, iv, fv, buf, zall):
+    """Scores ``z_j`` and impulse weights of positions ``j_lo .. j_hi`` (local indices).
+
+    ``m_end``: the record's length so far; a template reaching past it is truncated (the
+    end of a record).
+    """
+    mL, oh, oh2 = pi[_ML], pi[_O_H], pi[_O_H2]
+    orr, Rr, oz, ow, Rz = pi[_O_RR], pi[_RR], pi[_O_ZR], pi[_O_WR], pi[_RZ]
+    e_full = kv[oh2 + mL + 1]
+    scale = fv[i, _M_SIGMA] * fv[i, _M_CNORM]
+    base = iv[i, _M_BASE]
+    for j in range(j_lo, j_hi + 1):
+        hi = min(mL + 1, m_end - j)
+        s = orr + j % Rr
+        m = 0.0
+        for tap in range(hi):
+            m += buf[i, s + tap] * kv[oh + tap]
+        lo = min(max(mL - j, 0), mL + 1)
+        energy = max(kv[oh2 + hi] - kv[oh2 + min(lo, hi)], 0.0)
+        std = scale * math.sqrt(energy / e_full)
+        buf[i, oz + j % Rz] = m / std if energy > 1e-9 * e_full else 0.0
+        buf[i, ow + j % Rz] = m / energy if energy > 0 else 0.0
+        if base + j < zall.shape[0]:
+            zall[base + j] = buf[i, oz + j % Rz]
+    iv[i, _M_SCORED] = j_hi + 1
+
+
+@njit(cache=True)
+def _peaks(i, j_lo, j_hi, last, pf, pi, iv, buf, out):
+    """Positions ``j_lo .. j_hi`` (local): local maxima of ``|z|`` above the threshold.
+
+    A candidate must be the first maximum of ``|z|`` within ``+-w`` (clipped to
+    ``[0, last]``); its instant is refined by a parabola through its neighbours.
+    """
+    dt, mw, thr = pf[_DT], pi[_MW], pf[_M_THR]
+    oz, ow, Rz = pi[_O_ZR], pi[_O_WR], pi[_RZ]
+    base = iv[i, _M_BASE]
+    for j in range(j_lo, j_hi + 1):
+        a = abs(buf[i, oz + j % Rz])
+        if not a > thr:
+            continue
+        ok = True
+        for k in range(max(0, j - mw), j):
+            if abs(buf[i, oz + k % Rz]) >= a:
+                ok = False
+                break
+        if ok:
+            for k in range(j + 1, min(last, j + mw) + 1):
+                if abs(buf[i, oz + k % Rz]) > a:
+                    ok = False
+                    break
+        if not ok:
+            continue
+        delta = 0.0
+        if 0 < j < last:
+            zm, zp = abs(buf[i, oz + (j - 1) % Rz]), abs(buf[i, oz + (j + 1) % Rz])
+            den = zm - 2 * a + zp
+            if den < 0:
+                delta = min(max(0.5 * (zm - zp) / den, -0.5), 0.5)
+        _emit(i, (base + j + delta) * dt, buf[i, ow + j % Rz], a, iv, out)
+
+
+@njit(cache=True)
+def _mf_block(i, m, pf, pi, kv, iv, fv, buf, out, zall):
+    """The matched filter's block due at local sample count ``m``: scores, then peaks."""
+    mL, mw = pi[_ML], pi[_MW]
+    nxt = iv[i, _M_NEXT]
+    _scores(i, iv[i, _M_SCORED], m - 1 - mL, m, pi, kv, iv, fv, buf, zall)
+    _peaks(i, nxt, nxt + mw - 1, _INF, pf, pi, iv, buf, out)
+    iv[i, _M_NEXT] = nxt + mw
+
+
+# ----------------------------------------------------------------------- drivers
+
+
+@njit(cache=True)
+def detect_run(y, u, count, replay, pf, pi, kv, iv, fv, buf, bank, xs, out, zall):
+    """Samples ``y[i, :count[i]]``, ``u[i, :count[i]]`` of every stream ``i``, in order.
+
+    The per-sample work is written here, inline (a call per sample would cost more than
+    the work); the blocks' decisions are calls. The instants each stream decides (with
+    their weights and scores) go to ``out[i, :, :iv[i, _OUT_N]]`` (cleared first);
+    ``iv[i, _DUE]`` says when its next output may change.
+
+    Args:
+        y: ``(N, M)`` outputs.
+        u: ``(N, M)`` inputs.
+        count: ``(N,)`` the samples of each stream (0 for a stream that skips).
+        replay: A stream whose matched filter replays its history instead (``y``,
+            ``u``, ``count`` unused), or -1.
+        pf: Float parameters.
+        pi: Integer parameters and the model's tables (:class:`StreamDetector`).
+        kv: The fits' and the matched filter's weights.
+        iv: ``(N, _NI)`` integer state.
+        fv: ``(N, _NF)`` float state.
+        buf: ``(N, width)`` each stream's rings.
+        bank: ``(N, N_filter + 1, C, depth)`` the matched filter's banks.
+        xs: ``(C,)`` scratch (the model functions' values).
+        out: ``(N, 3, cap)`` times [s], weights, scores.
+        zall: ``(n,)`` every matched-filter score of a record (length 0: none kept).
+
+    Returns:
+        The largest number of instants a stream decided.
+    """
+    o, R = pi[_O_YR], pi[_RY]
+    ob, B = pi[_O_NZB], pi[_B]
+    gate_on, g_every, kind, eL, e_every = (
+        pi[_GATE], pi[_G_EVERY], pi[_KIND], pi[_EL], pi[_E_EVERY])  # fmt: skip
+    mf_on, mL, mw, Rh, ohy, ohu = pi[_MF], pi[_ML], pi[_MW], pi[_RH], pi[_O_HY], pi[_O_HU]
+    d, lag, n_terms, n_ch = pi[_D], pi[_LAG], pi[_N_TERMS], pi[_N_CH]
+    oc, og, orr, Rr = pi[_O_COEF], pi[_O_GPAR], pi[_O_RR], pi[_RR]
+    ot, oo, ogc = pi[_O_TLABEL], pi[_O_TORDER], pi[_O_GCODE]
+    half_dt, noise_fixed = pf[_HALF_DT], pf[_NOISE]
+    most = 0
+    iv[:, _OUT_N] = 0
+    first, stop = (replay, replay + 1) if replay >= 0 else (0, y.shape[0])
+    for i in range(first, stop):
+        k = iv[i, _N] - iv[i, _M_BASE] if replay >= 0 else count[i]
+        if k <= 0:
+            continue
+        for s in range(k):
+            if replay >= 0:  # the history the matched filter replays
+                g = iv[i, _M_BASE] + s
+                ys, us = buf[i, ohy + g % Rh], buf[i, ohu + g % Rh]
+            else:
+                ys, us = y[i, s], u[i, s]
+                if not math.isfinite(ys):  # held at the last sample
+                    ys = fv[i, _LAST_Y]
+                if not math.isfinite(us):
+                    us = fv[i, _LAST_U]
+                fv[i, _LAST_Y] = ys
+                fv[i, _LAST_U] = us
+                n = iv[i, _N]
+                pos = iv[i, _POS]  # = n mod R: the ring's slot of this sample
+                gate = gate_on != 0 and iv[i, _G_OPEN] == 0
+                mf_wait = mf_on != 0 and iv[i, _M_ON] == 0
+                if gate or (kind > 0 and noise_fixed < 0) or mf_wait:
+                    # the noise estimate's 4th difference (the mirrored ring holds the
+                    # samples n - 4 .. n - 1 at pos + R - 4 .. pos + R - 1)
+                    fv[i, _Z_BMAX] = max(fv[i, _Z_BMAX], abs(ys))
+                    if n >= 4:
+                        fill = iv[i, _Z_FILL]
+                        p = o + pos + R
+                        buf[i, ob + fill] = _d4(
+                            buf[i, p - 4], buf[i, p - 3], buf[i, p - 2], buf[i, p - 1], ys
+                        )
+                        iv[i, _Z_FILL] = fill + 1
+                        if fill + 1 == B:
+                            _noise_block(i, pi, iv, fv, buf)
+                buf[i, o + pos] = ys
+                buf[i, o + pos + R] = ys
+                iv[i, _POS] = pos + 1 if pos + 1 < R else 0
+                n += 1
+                iv[i, _N] = n
+                if gate and n == iv[i, _G_AT]:
+                    iv[i, _G_AT] = n + g_every
+                    _gate_block(i, n, pf, pi, kv, iv, fv, buf)
+                if kind > 0 and n == iv[i, _E_AT]:
+                    iv[i, _E_AT] = n + e_every
+                    sigma = noise_fixed if noise_fixed >= 0 else _noise_now(i, pi, iv, fv, buf)
+                    _events(i, n - 1 - eL, sigma, pf, pi, kv, iv, fv, buf, out)
+                if mf_wait and Rh > 0:
+                    hp = iv[i, _H_POS]  # = (n - 1) mod Rh
+                    buf[i, ohy + hp] = ys
+                    buf[i, ohu + hp] = us
+                    iv[i, _H_POS] = hp + 1 if hp + 1 < Rh else 0
+            if iv[i, _M_ON] != 0:
+                # the matched filter: the residual of eq. (14), alpha = 1
+                m = iv[i, _M_M]
+                for c in range(n_ch):
+                    xs[c] = g_value(pi[ogc + c], us, ys, buf[i, og + 2 * c],
+                                    buf[i, og + 2 * c + 1])  # fmt: skip
+                ring = bank[i]
+                bank_advance(ring, m, xs, d, half_dt)
+                r = 0.0
+                if m >= mL:  # windows reaching before the first sample are left out
+                    for t in range(n_terms):
+                        r += buf[i, oc + t] * bank_tap(ring, m, pi[oo + t], lag, pi[ot + t], d)
+                mp = iv[i, _M_POS]  # = m mod Rr
+                buf[i, orr + mp] = r
+                buf[i, orr + mp + Rr] = r
+                iv[i, _M_POS] = mp + 1 if mp + 1 < Rr else 0
+                m += 1
+                iv[i, _M_M] = m
+                if m == iv[i, _M_NEXT] + mL + 2 * mw:
+                    _mf_block(i, m, pf, pi, kv, iv, fv, buf, out, zall)
+        # when the stream's next output may change (a block of the gate, which checks
+        # from G_FIRST on, of the events or of the matched filter)
+        due = _INF
+        if gate_on != 0 and iv[i, _G_OPEN] == 0:
+            due = iv[i, _G_AT]
+        if kind > 0:
+            due = min(due, iv[i, _E_AT])
+        if iv[i, _M_ON] != 0:
+            due = min(due, iv[i, _M_BASE] + iv[i, _M_NEXT] + mL + 2 * mw)
+        iv[i, _DUE] = due
+        most = max(most, iv[i, _OUT_N])
+    return most
+
+
+@njit(cache=True)
+def _probe_norm(i, pf, pi, kv, buf, depth):
+    """``std(m) / sigma``: the residual's response to one sample of ``y``, through ``h``.
+
+    ``g`` is linearised near ``y = u = 1e-3`` (off 0, where the block's ``sgn`` jumps).
+    """
+    mL, n_terms, n_ch = pi[_ML], pi[_N_TERMS], pi[_N_CH]
+    oc, og, oh = pi[_O_COEF], pi[_O_GPAR], pi[_O_H]
+    ot, oo, ogc = pi[_O_TLABEL], pi[_O_TORDER], pi[_O_GCODE]
+    gcode, t_label, t_order = pi[ogc : ogc + n_ch], pi[ot : ot + n_terms], pi[oo : oo + n_terms]
+    gpar, coef = buf[i, og : og + 2 * n_ch], buf[i, oc : oc + n_terms]
+    d, half_dt, lag = pi[_D], pf[_HALF_DT], pi[_LAG]
+    ring = np.zeros((pi[_N_STAGES], n_ch, depth))
+    x = np.empty(n_ch)
+    base = np.empty(mL + 2)
+    for m in range(mL + 2):
+        base[m] = _residual_sample(
+            ring, m, 1e-3, 1e-3, gcode, gpar, coef, t_label, t_order, d, half_dt, lag, x
+        )
+    ring[:] = 0.0
+    resp = np.zeros(3 * mL + 1)  # L zeros, the response at samples 1 .. L + 1, L zeros
+    for m in range(mL + 2):
+        y = 1e-3 + 1e-6 if m == 1 else 1e-3
+        r = _residual_sample(
+            ring, m, y, 1e-3, gcode, gpar, coef, t_label, t_order, d, half_dt, lag, x
+        )
+        if m >= 1:
+            resp[mL + m - 1] = (r - base[m]) / 1e-6
+    total = 0.0
+    for c in range(2 * mL + 1):
+        v = 0.0
+        for tap in range(mL + 1):
+            v += resp[c + tap] * kv[oh + tap]
+        total += v * v
+    return math.sqrt(total)
+
+
+@njit(cache=True)
+def detect_start(i, coef, gpar, sigma, pf, pi, kv, iv, fv, buf, bank, xs, out, zall):
+    """Start stream ``i``'s matched filter; replay the samples its history holds.
+
+    Args:
+        i: The stream.
+        coef: ``(T,)`` the value of each term's coefficient.
+        gpar: ``(2 C,)`` each label's two ``g`` parameters.
+        sigma: Noise std of ``y``; < 0: the stream's own estimate.
+        pf: As in :func:`detect_run`.
+        pi: As in :func:`detect_run`.
+        kv: As in :func:`detect_run`.
+        iv: As in :func:`detect_run`.
+        fv: As in :func:`detect_run`.
+        buf: As in :func:`detect_run` (the history it replays, at ``_O_HY``, ``_O_HU``).
+        bank: As in :func:`detect_run`.
+        xs: As in :func:`detect_run`.
+        out: As in :func:`detect_run` (cleared first).
+        zall: As in :func:`detect_run`.
+
+    Returns:
+        The number of instants the replay decided.
+    """
+    oc, og = pi[_O_COEF], pi[_O_GPAR]
+    for t in range(coef.shape[0]):
+        buf[i, oc + t] = coef[t]
+    for c in range(gpar.shape[0]):
+        buf[i, og + c] = gpar[c]
+    bank[i] = 0.0
+    if sigma < 0:
+        sigma = _noise_now(i, pi, iv, fv, buf)
+    fv[i, _M_SIGMA] = sigma
+    fv[i, _M_CNORM] = _probe_norm(i, pf, pi, kv, buf, bank.shape[3])
+    iv[i, _M_ON] = 1
+    iv[i, _M_BASE] = max(0, iv[i, _N] - pi[_RH])
+    iv[i, _M_M] = iv[i, _M_NEXT] = iv[i, _M_SCORED] = iv[i, _M_POS] = 0
+    dummy = np.zeros((1, 1))
+    return detect_run(
+        dummy, dummy, np.zeros(1, dtype=np.int64), i, pf, pi, kv, iv, fv, buf, bank, xs,
+        out, zall,
+    )  # fmt: skip
+
+
+@njit(cache=True)
+def detect_finish(i, pf, pi, kv, iv, fv, buf, out, zall):
+    """Decide stream ``i``'s positions left at the end of its record (outputs cleared).
+
+    Events: the centres whose window is complete; matched filter: every position, the
+    templates truncated at the record's end.
+    """
+    for k in range(iv.shape[0]):
+        iv[k, _OUT_N] = 0
+    n = iv[i, _N]
+    if pi[_KIND] > 0 and n >= 2 * pi[_EL] + 1:
+        sigma = pf[_NOISE] if pf[_NOISE] >= 0 else _noise_now(i, pi, iv, fv, buf)
+        _events(i, n - 1 - pi[_EL], sigma, pf, pi, kv, iv, fv, buf, out)
+    if iv[i, _M_ON] != 0:
+        m = iv[i, _M_M]
+        if iv[i, _M_SCORED] <= m - 1:
+            _scores(i, iv[i, _M_SCORED], m - 1, m, pi, kv, iv, fv, buf, zall)
+        if iv[i, _M_NEXT] <= m - 1:
+            _peaks(i, iv[i, _M_NEXT], m - 1, m - 1, pf, pi, iv, buf, out)
+        iv[i, _M_NEXT] = m
+    iv[i, _DUE] = _INF
+    return iv[i, _OUT_N]
+
+
+@njit(cache=True)
+def _noise_of(i, pi, iv, fv, buf):
+    """Stream ``i``'s current noise estimate (for :meth:`StreamDetector.noise`)."""
+    return _noise_now(i, pi, iv, fv, buf)
+
+
+# ----------------------------------------------------------------------- the state
+
+
+def _half_samples(half_window: float, dt: float) -> int:
+    return max(2, round(half_window / dt))
+
+
+def _fit_kernel(L: int, dt: float, slope: bool) -> np.ndarray:
+    """Weights of the local slope (least-squares line) or mean over ``+-L`` samples."""
+    if slope:
+        s = np.arange(-L, L + 1) * dt
+        return s / np.dot(s, s)
+    return np.full(2 * L + 1, 1.0 / (2 * L + 1))
+
+
+def _kernel_model(model: ModelDescription, coefs: Mapping[str, float]):
+    """The model's tables for the kernels: labels and orders of the terms, ``g`` codes."""
+    labels = model.labels
+    t_label = np.array([labels.index(t.label) for t in model.terms], dtype=np.int64)
+    t_order = np.array([t.order for t in model.terms], dtype=np.int64)
+    gcode = np.array([model.g_code_of(lab) for lab in labels], dtype=np.int64)
+    gpar = np.array([model.g_params_of(lab) for lab in labels], dtype=np.float64).reshape(-1)
+    coef = np.array(
+        [float(coefs[t.coef]) if isinstance(t.coef, str) else float(t.coef) for t in model.terms]
+    )
+    return t_label, t_order, gcode, gpar, coef
+
+
+@dataclasses.dataclass(frozen=True)
+class MatchedSpec:
+    """What the matched filter needs to know of the model: its terms and filter.
+
+    Attributes:
+        model: The class-(8) model.
+        filt: The kernel ``h`` (support shorter than the dwell time).
+    """
+
+    model: ModelDescription
+    filt: BSplineFilter
+
+
+class StreamDetector:
+    """Motion gate, event detector and matched filter of ``N`` streams (numpy state).
+
+    Each stream has its own sample count; :meth:`push` feeds one sample of each active
+    stream (one compiled call for all), :meth:`push_chunk` several of each. The
+    instants decided by a call are in :attr:`times` ``[i, :counts[i]]`` (s from the
+    stream's first sample), with :attr:`weights` (the matched filter's impulse weights
+    ``b_k``) and :attr:`scores`. See the module doc for what each detector computes and
+    the memory it keeps (:attr:`nbytes` per stream).
+
+    Args:
+        n_streams: ``N``.
+        dt: Sample period [s].
+        gate: Half-width [s] of the motion gate's local slope, or None (no gate).
+        events: ``(kind, half_window [s])`` with kind ``"zero"`` or ``"extremum"``, or
+            None.
+        matched: The model and filter of the matched filter, or None; it runs on a
+            stream once :meth:`start` gives it coefficients.
+        noise_std: Noise std of ``y`` for the event detector and the matched filter;
+            None: estimated on each stream (see the module doc).
+        threshold: Significance of events and switches (stds).
+        gate_threshold: Significance of the gate's slope (stds).
+        replay: Samples of ``y``, ``u`` the matched filter replays at its start.
+        capacity: Most instants one call reports per stream (default: enough for a
+            block, a start's replay or a finish).
+        queue: Zero crossings kept between two significant centres.
+    """
+
+    def __init__(
+        self,
+        n_streams: int,
+        dt: float,
+        *,
+        gate: float | None = None,
+        events: tuple[str, float] | None = None,
+        matched: MatchedSpec | None = None,
+        noise_std: float | None = None,
+        threshold: float = DEFAULT_THRESHOLD,
+        gate_threshold: float = GATE_THRESHOLD,
+        replay: int = REPLAY,
+        capacity: int | None = None,
+        queue: int = CROSS_QUEUE,
+    ) -> None:
+        if events is not None and events[0] not in ("zero", "extremum"):
+            raise ValueError(f"kind must be 'zero' or 'extremum', actual value: {events[0]!r}")
+        if not (0 < dt < math.inf):
+            raise ValueError(f"dt must be finite and > 0 [s], actual value: {dt!r}")
+        N = self.n_streams = int(n_streams)
+        self.dt = float(dt)
+        self.threshold = float(threshold)
+        self.noise_std = None if noise_std is None else float(noise_std)
+        self.kind = None if events is None else events[0]
+        gL = _half_samples(gate, dt) if gate is not None else 2
+        gk = _fit_kernel(gL, dt, True)
+        kind = 0 if events is None else (1 if events[0] == "zero" else 2)
+        eL = _half_samples(events[1], dt) if events is not None else 2
+        ek = _fit_kernel(eL, dt, kind == 2)
+        g_every, e_every = max(1, gL // 2), max(1, eL // 2)
+        self._g_at = -(-(2 * gL + 1) // g_every) * g_every  # the gate's first block
+        self.gate_L, self.event_L, self.event_every = gL, eL, e_every
+        if matched is not None:
+            model, filt = matched.model, matched.filt
+            d, lag = filt.samples(dt)
+            mL = round(filt.support / dt)
+            t_label, t_order, gcode, _, _ = _kernel_model(model, {n: 0.0 for n in model.unknowns})
+            n_stages, depth = filt.order + 1, bank_depth(filt.order, d, lag)
+            H = filt.kernel(np.arange(mL + 1) * dt, 0)
+            self.model, self.filt = model, filt
+        else:
+            d, lag, mL, n_stages, depth = 1, 0, 2, 2, 3
+            t_label = t_order = gcode = np.zeros(1, dtype=np.int64)
+            H = np.zeros(3)
+            self.model = self.filt = None
+            replay = 0
+        mw = max(1, mL // 2)
+        self.L, self.w = mL, mw
+        n_ch, n_terms = len(gcode), len(t_label)
+        ry = 2 * max(gL, eL) + max(g_every, e_every) + 8
+        rr = mL + 3 * mw + 4  # residuals: the positions a block (or the finish) scores
+        rz = mL + 4 * mw + 8  # scores: a block's, their +-w neighbours, the finish's
+        layout = [  # each stream's rings, in its row of buf
+            ("yr", 2 * ry), ("nzb", NOISE_BLOCK), ("nzs", NOISE_BLOCKS), ("nzm", NOISE_BLOCKS),
+            ("cq", int(queue) if kind else 1), ("hy", int(replay)), ("hu", int(replay)),
+            ("coef", n_terms), ("gpar", 2 * n_ch), ("rr", 2 * rr), ("zr", rz), ("wr", rz),
+            ("v", max(g_every, e_every) + 2), ("sel", NOISE_BLOCK),
+        ]  # fmt: skip
+        offs, width = {}, 0
+        for name, size in layout:
+            offs[name] = width
+            width += size
+        kv_parts = [gk, ek, H, np.concatenate([[0.0], np.cumsum(H**2)])]
+        k_offs = np.cumsum([0] + [len(p) for p in kv_parts])
+        params = {
+            _GATE: int(gate is not None), _GL: gL, _G_EVERY: g_every,
+            _G_FIRST: max(2 * gL + 1, GATE_MIN_SAMPLES), _KIND: kind, _EL: eL,
+            _E_EVERY: e_every, _MF: int(matched is not None), _ML: mL, _MW: mw, _D: d,
+            _LAG: lag, _N_TERMS: n_terms, _N_CH: n_ch, _N_STAGES: n_stages,
+            _O_YR: offs["yr"], _RY: ry, _O_NZB: offs["nzb"], _B: NOISE_BLOCK,
+            _O_NZS: offs["nzs"], _K: NOISE_BLOCKS, _O_NZM: offs["nzm"], _O_CQ: offs["cq"],
+            _Q: int(queue) if kind else 1, _O_HY: offs["hy"], _O_HU: offs["hu"],
+            _RH: int(replay), _O_COEF: offs["coef"], _O_GPAR: offs["gpar"],
+            _O_RR: offs["rr"], _RR: rr, _O_ZR: offs["zr"], _O_WR: offs["wr"], _RZ: rz,
+            _O_V: offs["v"], _O_SEL: offs["sel"], _O_GK: k_offs[0], _O_EK: k_offs[1],
+            _O_H: k_offs[2], _O_H2: k_offs[3], _O_TLABEL: _NPI, _O_TORDER: _NPI + n_terms,
+            _O_GCODE: _NPI + 2 * n_terms,
+        }  # fmt: skip
+        pi = np.zeros(_NPI, dtype=np.int64)
+        for key, value in params.items():
+            pi[key] = value
+        self._pi = np.concatenate([pi, t_label, t_order, gcode])
+        self._pf = np.zeros(_NPF)
+        self._pf[_DT], self._pf[_HALF_DT] = self.dt, 0.5 * self.dt
+        self._pf[_NOISE] = -1.0 if noise_std is None else float(noise_std)
+        self._pf[_M_THR] = float(threshold)
+        self._pf[_G_LEVEL] = float(gate_threshold) * math.sqrt(float(np.dot(gk, gk)))
+        self._pf[_E_LEVEL] = float(threshold) * math.sqrt(float(np.dot(ek, ek)))
+        self._kv = np.concatenate(kv_parts)
+        self._iv = np.zeros((N, _NI), dtype=np.int64)
+        self._fv = np.zeros((N, _NF))
+        self._buf = np.zeros((N, width))
+        self._bank = np.zeros((N if matched is not None else 1, n_stages, n_ch, depth))
+        if capacity is None:
+            capacity = max(e_every, mw) + 2
+            if matched is not None:
+                capacity += (int(replay) + mL + 2 * mw) // (mw + 1) + 2
+        self._cap = int(capacity)
+        self._out = np.zeros((N, 3, self._cap))
+        self.times, self.weights, self.scores = (self._out[:, k] for k in range(3))
+        self._none = np.zeros(0)
+        self._ones = np.ones(N, dtype=np.int64)
+        self._zeros = np.zeros((N, 1))
+        self._xs = np.zeros(n_ch)
+        self._args = (self._pf, self._pi, self._kv, self._iv, self._fv, self._buf, self._bank)
+        self._tail = (self._xs, self._out)
+        self.reset()
+
+    # ------------------------------------------------------------------ views
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes of state per stream (every ring included)."""
+        per = self._iv.nbytes + self._fv.nbytes + self._buf.nbytes + self._out.nbytes
+        if self.model is not None:
+            per += self._bank.nbytes
+        return per // self.n_streams
+
+    @property
+    def counts(self) -> np.ndarray:
+        """The number of instants each stream decided in the last call."""
+        return self._iv[:, _OUT_N]
+
+    @property
+    def n_samples(self) -> np.ndarray:
+        """Samples of each stream since its reset."""
+        return self._iv[:, _N]
+
+    @property
+    def due(self) -> np.ndarray:
+        """The sample count at which each stream's next output may change."""
+        return self._iv[:, _DUE]
+
+    @property
+    def moved(self) -> np.ndarray:
+        """Whether each stream's motion gate is open (bool)."""
+        return self._iv[:, _G_OPEN] != 0
+
+    @property
+    def started(self) -> np.ndarray:
+        """Whether each stream's matched filter runs (bool)."""
+        return self._iv[:, _M_ON] != 0
+
+    def new(self, i: int) -> np.ndarray:
+        """The instants [s] stream ``i`` decided in the last call (a copy)."""
+        return self._out[i, 0, : min(int(self._iv[i, _OUT_N]), self._out.shape[2])].copy()
+
+    def noise(self, i: int) -> float:
+        """Stream ``i``'s current noise estimate (inf before 10 samples)."""
+        return float(_noise_of(i, self._pi, self._iv, self._fv, self._buf))
+
+    # ------------------------------------------------------------------ calls
+
+    def reset(self, mask: np.ndarray | None = None) -> None:
+        """Forget the samples of the streams ``mask`` (bool; all if None)."""
+        rows = slice(None) if mask is None else np.asarray(mask, dtype=bool)
+        self._iv[rows] = 0
+        self._fv[rows] = 0.0
+        self._iv[rows, _DUE] = 1
+        self._iv[rows, _G_AT] = self._g_at
+        self._iv[rows, _E_AT] = 2 * self.event_L + 1
+
+    def _check(self, most: int) -> None:
+        if most > self._out.shape[2]:
+            raise RuntimeError(
+                f"{most} instants in one call, more than the outputs hold ({self._out.shape[2]})"
+            )
+
+    def push(self, y: np.ndarray, u: np.ndarray | None = None, active=None) -> np.ndarray:
+        """One sample of each stream (``(N,)`` arrays; ``active``: bool mask, None: all).
+
+        Returns:
+            The number of instants each stream decided (:attr:`counts`).
+        """
+        y = np.asarray(y, dtype=np.float64).reshape(-1, 1)
+        u = self._zeros if u is None else np.asarray(u, dtype=np.float64).reshape(-1, 1)
+        count = self._ones if active is None else np.asarray(active, dtype=np.int64)
+        most = detect_run(y, u, count, -1, *self._args, *self._tail, self._none)
+        if most > self._cap:
+            self._check(most)
+        return self.counts
+
+    def push_chunk(self, y: np.ndarray, u: np.ndarray, count: np.ndarray, zall=None):
+        """Samples ``y[i, :count[i]]``, ``u[i, :count[i]]`` of each stream; see :meth:`push`."""
+        zall = self._none if zall is None else zall
+        most = detect_run(y, u, count, -1, *self._args, *self._tail, zall)
+        if most > self._cap:
+            self._check(most)
+        return self.counts
+
+    def start(
+        self,
+        i: int,
+        coefs: Mapping[str, float],
+        sigma: float | None = None,
+        model: ModelDescription | None = None,
+        zall=None,
+    ) -> np.ndarray:
+        """Start stream ``i``'s matched filter with these coefficient values; replay.
+
+        Args:
+            i: The stream.
+            coefs: The value of every unknown coefficient of the model.
+            sigma: Noise std of ``y`` (default: the detector's ``noise_std``, else the
+                stream's own estimate).
+            model: The stream's model if its ``g`` parameters differ from the one given
+                at construction (same terms).
+            zall: As in :meth:`push_chunk`.
+
+        Returns:
+            The instants [s] the replayed history decided.
+        """
+        if self.model is None:
+            raise ValueError("this detector has no matched filter")
+        *_, gpar, coef = _kernel_model(self.model if model is None else model, coefs)
+        if sigma is None:
+            sigma = -1.0 if self.noise_std is None else self.noise_std
+        zall = self._none if zall is None else zall
+        self._check(detect_start(int(i), coef, gpar, float(sigma), *self._args, *self._tail, zall))
+        return self.new(i)
+
+    def finish(self, i: int = 0, zall=None) -> np.ndarray:
+        """Decide stream ``i``'s last positions (the end of its record); the instants [s]."""
+        zall = self._none if zall is None else zall
+        pf, pi, kv, iv, fv, buf, _ = self._args
+        self._check(detect_finish(int(i), pf, pi, kv, iv, fv, buf, self._out, zall))
+        return self.new(i)
+
+
+class OnlineSwitchDetector:
+    """The matched filter of :func:`detect_switches` on one stream of samples.
+
+    One :class:`StreamDetector` stream started with the given coefficients: an instant
+    is reported as soon as its window has passed, positions being decided in blocks of
+    half a support ``w`` (the block from ``j`` on once ``j + L + 2 w`` samples are in,
+    so at most ``2 S`` after the instant); :meth:`finish` decides the positions near the
+    end of the record as the batch detector does.
+
+    Args:
+        model: The class-(8) model.
+        coefs: Values of its unknowns.
+        dt: Sample period [s].
+        filt: The kernel.
+        noise_std: Noise std of ``y`` (> 0; a floor of 1e-9 of ``y_scale`` applies).
+        threshold: Detection threshold on ``|m| / std(m)``.
+        y_scale: Signal scale for the noise floor (a number or samples; default 1).
+    """
+
+    def __init__(
+        self, model, coefs, dt, filt, noise_std, *, threshold=DEFAULT_THRESHOLD, y_scale=1.0
+    ):
+        self.coefs = dict(coefs)
+        scale = float(np.max(np.abs(np.asarray(y_scale, dtype=np.float64))))
+        # Noise-free records: a floor keeps the scores finite (rounding stays far below).
+        self.sigma = max(float(noise_std), 1e-9 * scale)
+        self.core = StreamDetector(
+            1, dt, matched=MatchedSpec(model, filt), threshold=threshold, replay=0
+        )
+        self.L, self.w = self.core.L, self.core.w
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget every sample."""
+        self.core.reset()
+        self.core.start(0, self.coefs, sigma=self.sigma)
+
+    def update(self, y, u=None) -> np.ndarray:
+        """Add samples; return the instants [s, from the first sample] decided by them."""
+        y = np.atleast_1d(np.asarray(y, dtype=np.float64))
+        u = np.zeros_like(y) if u is None else np.atleast_1d(np.asarray(u, dtype=np.float64))
+        self.core.push_chunk(
+            np.ascontiguousarray(y[None]), np.ascontiguousarray(u[None]), np.array([len(y)])
+        )
+        return self.core.new(0)
+
+    def finish(self) -> np.ndarray:
+        """Decide the positions left at the end of the record (truncated templates)."""
+        return self.core.finish(0)
+
+
+# ----------------------------------------------------------------------- batch
 
 
 @dataclasses.dataclass
@@ -83,16 +1035,14 @@ def residual(
     dt: float,
     filt: BSplineFilter,
 ) -> np.ndarray:
-    """The filtered residual ``sum_l c_l (s^{n_l} h) * g_l(u, y)`` at every sample."""
-    out = np.zeros(len(y))
-    for label in model.labels:
-        g = model.g_of(label)(u, y)
-        orders = sorted({t.order for t in model.terms if t.label == label})
-        bank = bspline_bank(g, dt, filt, orders)
-        for term in model.terms:
-            if term.label == label:
-                c = coefs[term.coef] if isinstance(term.coef, str) else term.coef
-                out += c * bank[term.order]
+    """The filtered residual ``sum_l c_l (s^{n_l} h) * g_l(u, y)`` at every sample (eq. 14)."""
+    y = np.ascontiguousarray(y, dtype=np.float64).reshape(-1)
+    u = np.ascontiguousarray(np.broadcast_to(np.asarray(u, dtype=np.float64), y.shape))
+    t_label, t_order, gcode, gpar, coef = _kernel_model(model, coefs)
+    d, lag = filt.samples(dt)
+    ring = np.zeros((filt.order + 1, len(gcode), bank_depth(filt.order, d, lag)))
+    out = np.empty(len(y))
+    residual_run(y, u, gcode, gpar, coef, t_label, t_order, d, 0.5 * float(dt), lag, ring, out)
     return out
 
 
@@ -107,7 +1057,7 @@ def detect_switches(
     noise_std: float | None = None,
     threshold: float = DEFAULT_THRESHOLD,
 ) -> Detection:
-    """Detect and time the switches of a record (batch).
+    """Detect and time the switches of a record (batch: the stream kernels on one stream).
 
     Args:
         model: The class-(8) model.
@@ -123,188 +1073,30 @@ def detect_switches(
         The detections.
     """
     t = np.asarray(t, dtype=np.float64).reshape(-1)
-    y = np.asarray(y, dtype=np.float64).reshape(-1)
-    u = np.zeros_like(y) if u is None else np.asarray(u, dtype=np.float64).reshape(-1)
+    y = np.ascontiguousarray(y, dtype=np.float64).reshape(-1)
+    u = np.zeros_like(y) if u is None else np.ascontiguousarray(u, dtype=np.float64).reshape(-1)
     n = len(y)
     dt = (t[-1] - t[0]) / (n - 1)
     sigma = estimate_noise_std(y) if noise_std is None else float(noise_std)
-    det = OnlineSwitchDetector(model, coefs, dt, filt, sigma, threshold=threshold, y_scale=y)
+    # Noise-free records: a floor keeps the scores finite (rounding stays far below).
+    sigma = max(sigma, 1e-9 * float(np.max(np.abs(y))))
+    det = StreamDetector(1, dt, matched=MatchedSpec(model, filt), threshold=threshold,
+                         replay=0, capacity=n)  # fmt: skip
     if n < 2 * det.L + 3:
         raise ValueError(
             f"the record ({n} samples) must be longer than two filter supports ({2 * det.L})"
         )
-    r = residual(model, coefs, y, u, dt, filt)
-    z, b = det.scores(r, 0, 0, n - 1, n)
-    times, weights, scores = _peaks(z, b, det.w, threshold, dt, 0, n - 1)
-    return Detection(times + t[0], weights, scores, float(threshold), det.sigma, z)
-
-
-class OnlineSwitchDetector:
-    """The detector of :func:`detect_switches` on a stream of samples.
-
-    An instant is reported as soon as its window has passed: once the samples up to
-    ``t_k + 1.5 S`` (one support ``S`` for the matched filter, half a support for the
-    comparison with the neighbouring scores) are in, positions being decided in blocks
-    of half a support (so at most ``2 S`` after the instant). The scores are those of the batch
-    detector (the residual is recomputed over a buffer that starts one support before
-    the first undecided position, which the FIR kernels make exact); :meth:`finish`
-    decides the positions near the end of the record as the batch detector does.
-
-    Args:
-        model: The class-(8) model.
-        coefs: Values of its unknowns.
-        dt: Sample period [s].
-        filt: The kernel.
-        noise_std: Noise std of ``y`` (> 0; a floor of 1e-9 of ``y_scale`` applies).
-        threshold: Detection threshold on ``|m| / std(m)``.
-        y_scale: Signal scale for the noise floor (a number or samples; default 1).
-    """
-
-    def __init__(
-        self, model, coefs, dt, filt, noise_std, *, threshold=DEFAULT_THRESHOLD, y_scale=1.0
-    ):
-        self.model, self.coefs, self.dt, self.filt = model, dict(coefs), float(dt), filt
-        self.threshold = float(threshold)
-        scale = float(np.max(np.abs(np.asarray(y_scale, dtype=np.float64))))
-        # Noise-free records: a floor keeps the scores finite (rounding stays far below).
-        self.sigma = max(float(noise_std), 1e-9 * scale)
-        L = self.L = round(filt.support / dt)
-        self.w = max(1, L // 2)
-        # The residual's linear response to one sample of y (g linearised near y = 0).
-        zero = np.full(2 * L + 2, 1e-3)  # off 0, where the block's sgn(theta) jumps
-        probe = zero.copy()
-        probe[1] += 1e-6
-        K = (
-            residual(model, coefs, probe, zero, dt, filt)
-            - residual(model, coefs, zero, zero, dt, filt)
-        )[1 : L + 2] / 1e-6
-        self.H = filt.kernel(np.arange(L + 1) * dt, 0)
-        C = np.correlate(np.concatenate([np.zeros(L), K, np.zeros(L)]), self.H, "valid")
-        self.c_norm = float(np.sqrt(np.dot(C, C)))
-        self.h2 = np.concatenate([[0.0], np.cumsum(self.H**2)])  # partial template energies
-        self.reset()
-
-    def reset(self) -> None:
-        """Forget every sample."""
-        self.y: list[float] = []
-        self.u: list[float] = []
-        self.next_j = 0
-
-    def scores(self, r, b, j_lo, j_hi, n):
-        """``z_j`` and the impulse weight for ``j`` in ``[j_lo, j_hi]`` (record indices).
-
-        ``r`` is the residual from record index ``b`` on; the record has ``n`` samples.
-        """
-        L, H = self.L, self.H
-        j = np.arange(j_lo, j_hi + 1)
-        seg = r[j_lo - b : min(n, j_hi + L + 1) - b].copy()
-        seg[: max(0, L - j_lo)] = 0.0  # windows reaching before the first sample
-        seg = np.concatenate([seg, np.zeros(j_hi + L + 1 - j_lo - len(seg))])
-        m = np.correlate(seg, H, "valid")
-        # Template energy inside [L, n - 1] for each j: H_l with L <= j + l <= n - 1.
-        lo = np.clip(L - j, 0, L + 1)
-        hi = np.clip(n - j, 0, L + 1)
-        energy = np.maximum(self.h2[hi] - self.h2[np.minimum(lo, hi)], 0.0)
-        e_full = self.h2[-1]
-        std = self.sigma * self.c_norm * np.sqrt(energy / e_full)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            z = np.where(energy > 1e-9 * e_full, m / std, 0.0)
-            weight = np.where(energy > 0, m / energy, 0.0)
-        return z, weight
-
-    def _decide(self, j_lo, j_hi, n, y_all=None, u_all=None):
-        """Detections at positions ``[j_lo, j_hi]`` of a record of ``n`` samples so far.
-
-        ``y_all`` and ``u_all``: the record (default: the samples added by :meth:`update`).
-        """
-        L, w = self.L, self.w
-        b = max(0, j_lo - w - L)  # the residual is exact from b + L on (b = 0: the start)
-        c_lo, c_hi = max(0, j_lo - w), min(n - 1, j_hi + w)
-        y_all = self.y if y_all is None else y_all
-        u_all = self.u if u_all is None else u_all
-        y = np.asarray(y_all[b : min(n, c_hi + L + 1)])
-        u = np.asarray(u_all[b : min(n, c_hi + L + 1)])
-        r = residual(self.model, self.coefs, y, u, self.dt, self.filt)
-        z, weight = self.scores(r, b, c_lo, c_hi, n)
-        times, weights, scores = _peaks(
-            z, weight, w, self.threshold, self.dt, c_lo, n - 1, keep=(j_lo, j_hi)
-        )
-        self.next_j = j_hi + 1
-        return times, weights, scores
-
-    def update(self, y, u=None) -> np.ndarray:
-        """Add samples; return the instants [s, from the first sample] decided by them."""
-        if isinstance(y, float) and (u is None or isinstance(u, float)):  # one sample
-            self.y.append(y)
-            self.u.append(0.0 if u is None else u)
-        else:
-            y = np.atleast_1d(np.asarray(y, dtype=np.float64))
-            u = np.zeros_like(y) if u is None else np.atleast_1d(np.asarray(u, dtype=np.float64))
-            self.y.extend(y.tolist())
-            self.u.extend(u.tolist())
-        n = len(self.y)
-        if not self.due(n):
-            return np.array([])
-        return self._decide(self.next_j, n - 1 - self.L - self.w, n)[0]
-
-    def due(self, n: int) -> bool:
-        """Whether a record of ``n`` samples completes a block of positions to decide."""
-        return n >= self.due_at
-
-    @property
-    def due_at(self) -> int:
-        """The record length at which the next block is decided.
-
-        Positions up to ``n - 1 - L - w`` have their scores and neighbours; a block is
-        ``w`` (half a support) of them from ``next_j`` on.
-        """
-        return self.next_j + self.L + 2 * self.w
-
-    def decide(self, y: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """The instants [s] decided on the record ``y``, ``u`` (all samples so far), if due."""
-        n = len(y)
-        if not self.due(n):
-            return np.array([])
-        return self._decide(self.next_j, n - 1 - self.L - self.w, n, y, u)[0]
-
-    def finish(self) -> np.ndarray:
-        """Decide the positions left at the end of the record (truncated templates)."""
-        n = len(self.y)
-        if self.next_j > n - 1:
-            return np.array([])
-        return self._decide(self.next_j, n - 1, n)[0]
-
-
-def _peaks(z, b, w, threshold, dt, offset, last, keep=None):
-    """Local maxima of ``|z|`` above ``threshold``, the largest within ``w`` samples.
-
-    ``z[i]`` is the score at record position ``offset + i``; ``last`` is the record's
-    last position; only positions in ``keep`` (default: all) are returned.
-    """
-    a = np.abs(z)
-    n = len(a)
-    k_lo, k_hi = (offset, offset + n - 1) if keep is None else keep
-    cand = np.flatnonzero(a > threshold)
-    cand = cand[(cand + offset >= k_lo) & (cand + offset <= k_hi)]
-    if len(cand):
-        # keep the candidates that are the first maximum of |z| within +-w samples: the
-        # window of i in the padded array starts at i, so i is that maximum iff argmax == w
-        padded = np.concatenate([np.full(w, -np.inf), a, np.full(w, -np.inf)])
-        windows = np.lib.stride_tricks.sliding_window_view(padded, 2 * w + 1)[cand]
-        cand = cand[np.argmax(windows, axis=1) == w]
-    times, weights, scores = [], [], []
-    for i in cand.tolist():
-        j = offset + i
-        delta = 0.0
-        if 0 < i < n - 1 and 0 < j < last:
-            zm, z0, zp = a[i - 1], a[i], a[i + 1]
-            den = zm - 2 * z0 + zp
-            if den < 0:
-                delta = float(np.clip(0.5 * (zm - zp) / den, -0.5, 0.5))
-        times.append((j + delta) * dt)
-        weights.append(float(b[i]))
-        scores.append(float(a[i]))
-    return np.array(times), np.array(weights), np.array(scores)
+    z = np.zeros(n)
+    det.start(0, coefs, sigma=sigma, zall=z)
+    det.push_chunk(y[None], u[None], np.array([n], dtype=np.int64), z)
+    k = int(det.counts[0])
+    times, weights, scores = det.times[0, :k].copy(), det.weights[0, :k], det.scores[0, :k]
+    det.finish(0, z)
+    k2 = int(det.counts[0])
+    times = np.concatenate([times, det.times[0, :k2]])
+    weights = np.concatenate([weights, det.weights[0, :k2]])
+    scores = np.concatenate([scores, det.scores[0, :k2]])
+    return Detection(times + t[0], weights, scores, float(threshold), sigma, z)
 
 
 def velocity_reversals(
@@ -320,10 +1112,10 @@ def velocity_reversals(
     A friction jump only bends ``y''``; at the seed's noise levels no window shorter
     than the dwell time sees it (measured: ``|m| / std(m)`` of 0.2-3 at the true
     instants). Its instants are, by the model (eq. 36), the zeros of ``y'``: the slope
-    of a local quadratic over ``+-half_window`` (std ``sigma / sqrt(sum s^2)``) is
-    followed, and a reversal declared where it goes from beyond ``threshold`` stds on
-    one side to beyond it on the other; the instant is the slope's zero crossing
-    (linear interpolation), the middle one if noise makes it cross several times.
+    of a local line over ``+-half_window`` (std ``sigma / sqrt(sum s^2)``) is followed,
+    and a reversal declared where it goes from beyond ``threshold`` stds on one side to
+    beyond it on the other; the instant is the slope's zero crossing (linear
+    interpolation), the middle one if noise makes it cross several times.
 
     Args:
         t: Sample times [s], uniform.
@@ -335,7 +1127,7 @@ def velocity_reversals(
     Returns:
         The instants [s].
     """
-    return _crossings(t, y, half_window, noise_std, threshold, slope=True)
+    return _crossings(t, y, half_window, noise_std, threshold, "extremum")
 
 
 def level_crossings(
@@ -353,42 +1145,22 @@ def level_crossings(
     Housner's law, where ``theta = 0``, and a sign change of the angle is far easier to
     see than the small velocity jump.
     """
-    return _crossings(t, y, half_window, noise_std, threshold, slope=False)
+    return _crossings(t, y, half_window, noise_std, threshold, "zero")
 
 
-def _crossings(t, y, half_window, noise_std, threshold, slope, after=-math.inf):
-    """Significant sign changes of the local slope (or mean) of ``y``, timed by its zero.
-
-    ``after`` [s]: the crossings that cannot lie after it are not timed (they are left
-    out; the online detector has reported them already).
-    """
+def _crossings(t, y, half_window, noise_std, threshold, kind):
+    """The event detector over a whole record (one stream, every crossing kept)."""
     t = np.asarray(t, dtype=np.float64).reshape(-1)
-    y = np.asarray(y, dtype=np.float64).reshape(-1)
-    dt = (t[-1] - t[0]) / (len(t) - 1)
+    y = np.ascontiguousarray(y, dtype=np.float64).reshape(-1)
+    n = len(y)
+    dt = (t[-1] - t[0]) / (n - 1)
     sigma = estimate_noise_std(y) if noise_std is None else float(noise_std)
-    L = max(2, round(half_window / dt))
-    if len(y) < 2 * L + 1:
+    if n < 2 * _half_samples(half_window, dt) + 1:
         return np.array([])
-    if slope:
-        s = np.arange(-L, L + 1) * dt
-        k = s / np.dot(s, s)
-    else:
-        k = np.full(2 * L + 1, 1.0 / (2 * L + 1))
-    v = np.correlate(y, k, "valid")  # at samples L .. n - L - 1
-    level = threshold * sigma * math.sqrt(np.dot(k, k))
-    state = np.where(v > level, 1, np.where(v < -level, -1, 0))
-    # a crossing between each two consecutive significant positions of opposite signs
-    significant = np.flatnonzero(state)
-    signs = state[significant]
-    flips = np.flatnonzero(signs[1:] != signs[:-1])
-    times = []
-    pairs = zip(significant[flips].tolist(), significant[flips + 1].tolist(), strict=True)
-    for last_idx, i in pairs:
-        if t[0] + (i + L + 1) * dt <= after:  # its zero is at t[0] + (i + L) dt at most
-            continue
-        seg = v[last_idx : i + 1]
-        cross = np.flatnonzero(np.sign(seg[1:]) != np.sign(seg[:-1]))
-        j = last_idx + int(cross[len(cross) // 2])
-        frac = v[j] / (v[j] - v[j + 1]) if v[j] != v[j + 1] else 0.5
-        times.append(t[0] + (j + L + frac) * dt)
-    return np.array(times)
+    det = StreamDetector(
+        1, dt, events=(kind, half_window), noise_std=sigma, threshold=threshold,
+        capacity=n, queue=n // 2 + 2,
+    )  # fmt: skip
+    det.push_chunk(y[None], np.zeros((1, n)), np.array([n], dtype=np.int64))
+    found = det.new(0)
+    return np.concatenate([found, det.finish(0)]) + t[0]
