@@ -2,23 +2,28 @@
 
 :class:`OnlineIdentifier` is what an env wrapper runs inside the loop: each sample
 updates the annihilation estimator (seed Sec. 2-4, eq. 26-28 and 41-42: the same numbers
-as its batch ``run``) and a switch detector, which reports each instant once its window
-has passed:
+as its batch ``run``) and the switch detection of :mod:`.switching` (one
+:class:`~.switching.StreamDetector` stream; a vector env's wrapper runs one detector over
+all its copies), which reports each instant once its window has passed:
 
-* thermostat and ball: the matched filter on the ``alpha = 1`` residual
-  (:class:`~.switching.OnlineSwitchDetector`), which needs the model's coefficients; it
-  starts once the output has moved and every relative standard error is below
-  :data:`DETECT_RTOL`, with those coefficients and the noise std estimated from the
-  samples so far, replays them, and then follows the stream;
+* thermostat and ball: the matched filter on the ``alpha = 1`` residual (eq. 14), which
+  needs the model's coefficients; it starts once the output has moved and every
+  relative standard error is below :data:`DETECT_RTOL`, with those coefficients and the
+  noise std estimated from the stream, replays the samples its bounded history holds
+  (:data:`~.switching.REPLAY`), and then follows the stream;
 * rocking block and friction pendulum, whose switches the model itself places
-  (``theta = 0``; ``y' = 0``, eq. 36): :class:`OnlineEventDetector`, the significant sign
-  changes of a local mean or slope over a quarter of the dwell bound.
+  (``theta = 0``; ``y' = 0``, eq. 36): the significant sign changes of a local mean or
+  slope over a quarter of the dwell bound.
+
+The detectors decide in blocks (every half window): between two blocks a sample only
+goes into a preallocated buffer, and a block is one compiled call; memory and cost per
+sample do not grow with the stream.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import math
+from typing import NamedTuple
 
 import numpy as np
 
@@ -26,35 +31,49 @@ from .annihilation import AnnihilationEstimator, Estimate
 from .presets import DEFAULT_DWELL, MODELS, make_estimator
 from .switching import (
     DEFAULT_THRESHOLD,
-    OnlineSwitchDetector,
-    _crossings,
-    estimate_noise_std,
+    GATE_MIN_SAMPLES,
+    GATE_THRESHOLD,
+    MatchedSpec,
+    StreamDetector,
 )
 
 # Models whose switches are events of their own output (as in :mod:`.identify`).
 EVENT_KINDS = {"friction-pendulum": "extremum", "rocking-block": "zero"}
-NOISE_WINDOW = 4096  # samples behind the noise estimate of the event detector
-GATE_MIN_SAMPLES = 200  # samples before the motion gate may open (its noise estimate)
 # The matched filter starts once every relative standard error is below this: its
 # threshold is in noise stds, so coefficients within ~10 % only cost a little score.
 DETECT_RTOL = 0.1
-GATE_THRESHOLD = 6.0  # stds of the local slope that count as motion
+_BUFFER = 64  # samples a single stream buffers between two compiled calls
 _NONE = np.array([])  # no instant decided (shared: never written to)
 _NONE.flags.writeable = False
+
+__all__ = [
+    "DETECT_RTOL",
+    "EVENT_KINDS",
+    "GATE_MIN_SAMPLES",
+    "GATE_THRESHOLD",
+    "MotionGate",
+    "OnlineEstimate",
+    "OnlineEventDetector",
+    "OnlineIdentifier",
+    "detector_for",
+    "event_detector",
+    "matched_coefficients",
+    "may_start_matched_filter",
+    "motion_gate",
+    "start_matched_filter",
+]
 
 
 class OnlineEventDetector:
     """Significant sign changes of ``y`` (``"zero"``) or of ``y'`` (``"extremum"``), online.
 
     The streaming form of :func:`~.switching.level_crossings` and
-    :func:`~.switching.velocity_reversals`: positions are decided in blocks of half a
-    window once the local fit around them is complete, and an instant is reported as
-    soon as the sign on its far side is significant. With ``noise_std`` given the
-    instants are those of the batch functions on the same samples (tested); without it,
-    the noise std is re-estimated from the last :data:`NOISE_WINDOW` samples at each
-    block and the whole record is scanned again at that level, of which only the
-    instants after the last one reported are new (a block costs O(n): the record is
-    rescanned, not only its new positions).
+    :func:`~.switching.velocity_reversals` (one :class:`~.switching.StreamDetector`
+    stream): centres are decided in blocks of half a window once the local fit around
+    them is complete, and an instant is reported as soon as the sign on its far side is
+    significant. With ``noise_std`` given the instants are those of the batch functions
+    on the same samples (tested); without it, each block uses the stream's bounded
+    noise estimate of that moment (see :mod:`.switching`).
 
     Args:
         kind: ``"zero"`` or ``"extremum"``.
@@ -68,51 +87,26 @@ class OnlineEventDetector:
         if kind not in ("zero", "extremum"):
             raise ValueError(f"kind must be 'zero' or 'extremum', actual value: {kind!r}")
         self.kind, self.dt = kind, float(dt)
-        self.L = max(2, round(half_window / dt))
-        self.first = 2 * self.L + 1  # the first decision's sample count
-        self.every = max(1, self.L // 2)  # samples between decisions
         self.half_window = float(half_window)
         self.noise_std = None if noise_std is None else float(noise_std)
         self.threshold = float(threshold)
-        self.reset()
+        self.core = StreamDetector(
+            1, dt, events=(kind, half_window), noise_std=noise_std, threshold=threshold
+        )
+        self.L = self.core.event_L
 
     def reset(self) -> None:
         """Forget every sample."""
-        self.y: list[float] = []
-        self.reported: list[float] = []
+        self.core.reset()
 
     def update(self, y) -> np.ndarray:
         """Add samples; return the instants [s, from the first sample] they decided."""
-        if isinstance(y, float):
-            self.y.append(y)
-        else:
-            self.y.extend(np.atleast_1d(np.asarray(y, dtype=np.float64)).tolist())
-        if not self.due(len(self.y)):
-            return _NONE
-        return self.decide(np.asarray(self.y))
-
-    def due(self, n: int) -> bool:
-        """Whether the detector decides at its ``n``-th sample (a block boundary)."""
-        return n >= self.first and (n - self.first) % self.every == 0
+        y = np.atleast_1d(np.asarray(y, dtype=np.float64))
+        return _feed(self.core, y, np.zeros_like(y))
 
     def finish(self) -> np.ndarray:
         """Instants decided by the last samples."""
-        return self.decide(np.asarray(self.y)) if len(self.y) >= 2 * self.L + 1 else np.array([])
-
-    def decide(self, y: np.ndarray) -> np.ndarray:
-        """The new instants [s] decided on the samples ``y`` (all of them so far)."""
-        n = len(y)
-        sigma = self.noise_std
-        if sigma is None:
-            sigma = max(estimate_noise_std(y[-NOISE_WINDOW:]), 1e-9 * float(np.max(np.abs(y))))
-        t = np.arange(n) * self.dt
-        last = self.reported[-1] if self.reported else -math.inf
-        after = last + 0.5 * self.dt
-        slope = self.kind == "extremum"
-        times = _crossings(t, y, self.L * self.dt, sigma, self.threshold, slope, after)
-        new = times[times > after]
-        self.reported.extend(new.tolist())
-        return new
+        return self.core.finish(0)
 
 
 class MotionGate:
@@ -120,56 +114,50 @@ class MotionGate:
 
     The slope of a local line over ``+-half_window`` (as in
     :func:`~.switching.velocity_reversals`) is checked in blocks of half a window against
-    ``threshold`` times its noise std (the noise std of ``y`` from the median absolute
-    4th difference of the last :data:`NOISE_WINDOW` samples), from
-    :data:`GATE_MIN_SAMPLES` samples on (the noise estimate of fewer is too rough).
-    Before the output moves, every window holds noise only, and the least squares of
-    eq. (41-42) can still return a small standard error around a meaningless value
-    (measured: a pendulum at rest under noise reports ``a0`` 35x off with a 1 %
-    standard error); the identifiability
-    indicator of :class:`OnlineIdentifier` therefore also requires the gate to be open.
+    ``threshold`` times its noise std (the stream's bounded noise estimate, see
+    :mod:`.switching`), from :data:`~.switching.GATE_MIN_SAMPLES` samples on (the noise
+    estimate of fewer is too rough). Before the output moves, every window holds noise
+    only, and the least squares of eq. (41-42) can still return a small standard error
+    around a meaningless value (measured: a pendulum at rest under noise reports ``a0``
+    35x off with a 1 % standard error); the identifiability indicator of
+    :class:`OnlineIdentifier` therefore also requires the gate to be open.
     """
 
     def __init__(self, dt, half_window, *, threshold=GATE_THRESHOLD):
-        self.L = max(2, round(half_window / dt))
-        self.first = max(2 * self.L + 1, GATE_MIN_SAMPLES)  # the first check's sample count
-        self.every = max(1, self.L // 2)  # samples between checks
-        s = np.arange(-self.L, self.L + 1) * float(dt)
-        self.k = s / np.dot(s, s)
-        self.threshold = float(threshold)
-        self.reset()
+        self.core = StreamDetector(1, dt, gate=half_window, gate_threshold=threshold)
+        self.L = self.core.gate_L
+
+    @property
+    def open(self) -> bool:
+        """Whether the gate has opened."""
+        return bool(self.core.moved[0])
 
     def reset(self) -> None:
         """Closed, no samples."""
-        self.y: list[float] = []
-        self.open = False
-        self.checked = 0  # slopes known up to this centre index
+        self.core.reset()
 
-    def update(self, y: float) -> bool:
-        """Add a sample; return whether the gate is open."""
-        self.y.append(float(y))
-        if self.open or not self.due(len(self.y)):
-            return self.open
-        return self.check(np.asarray(self.y))
-
-    def due(self, n: int) -> bool:
-        """Whether the gate checks at its ``n``-th sample (a block boundary)."""
-        return n >= self.first and n % self.every == 0
-
-    def check(self, arr: np.ndarray) -> bool:
-        """Check the samples ``arr`` (all of them so far); return whether the gate is open."""
-        n, L = len(arr), self.L
-        lo = max(0, self.checked - L)
-        v = np.correlate(arr[lo:], self.k, "valid")
-        sigma = max(estimate_noise_std(arr[-NOISE_WINDOW:]), 1e-9 * float(np.max(np.abs(arr))))
-        self.open = bool(np.any(np.abs(v) > self.threshold * sigma * np.linalg.norm(self.k)))
-        self.checked = n - L
+    def update(self, y) -> bool:
+        """Add a sample (or several); return whether the gate is open."""
+        y = np.atleast_1d(np.asarray(y, dtype=np.float64))
+        _feed(self.core, y, np.zeros_like(y))
         return self.open
 
 
-@dataclasses.dataclass(frozen=True)
-class OnlineEstimate:
-    """The running stage-1 estimate with the switches detected so far.
+def _feed(core: StreamDetector, y: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Samples of stream 0 of ``core`` in one call; the instants they decided."""
+    if len(y) == 0:
+        return _NONE
+    core.push_chunk(
+        np.ascontiguousarray(y[None]), np.ascontiguousarray(u[None]), np.array([len(y)])
+    )
+    return core.new(0) if core.counts[0] else _NONE
+
+
+class OnlineEstimate(NamedTuple):
+    """The running stage-1 estimate with the switches detected so far (immutable).
+
+    A named tuple (built at every sample: a frozen dataclass costs 1.2 us to build, this
+    0.3 us).
 
     Attributes:
         estimate: The annihilation estimator's :class:`~.annihilation.Estimate`.
@@ -201,6 +189,34 @@ def event_detector(
     return OnlineEventDetector(kind, dt, 0.25 * dwell, threshold=threshold) if kind else None
 
 
+def detector_for(
+    name: str | None,
+    n_streams: int,
+    dt: float,
+    dwell: float,
+    estimator: AnnihilationEstimator,
+    threshold: float = DEFAULT_THRESHOLD,
+) -> StreamDetector:
+    """The detection of ``n_streams`` streams of a plant: the motion gate and its detector.
+
+    The gate's slopes and the events' fits span a quarter of the dwell bound; the
+    matched filter (a preset model whose switches are not events of its output) uses
+    the estimator's model and first filter. ``name`` None: the gate alone.
+    """
+    kind = EVENT_KINDS.get(name)
+    matched = None
+    if name is not None and kind is None:
+        matched = MatchedSpec(estimator.model, estimator.config.filt)
+    return StreamDetector(
+        n_streams,
+        dt,
+        gate=0.25 * min(dwell, 1e3),
+        events=(kind, 0.25 * dwell) if kind else None,
+        matched=matched,
+        threshold=threshold,
+    )
+
+
 def may_start_matched_filter(moved: bool, est: Estimate) -> bool:
     """Whether the matched filter can start: motion and every unknown within DETECT_RTOL."""
     return (
@@ -210,39 +226,45 @@ def may_start_matched_filter(moved: bool, est: Estimate) -> bool:
     )
 
 
-def start_matched_filter(
-    estimator: AnnihilationEstimator,
-    params: dict[str, float],
-    y: np.ndarray,
-    u: np.ndarray,
-    threshold: float = DEFAULT_THRESHOLD,
-) -> tuple[OnlineSwitchDetector, np.ndarray]:
-    """The matched filter with the estimated coefficients, replayed over ``y``, ``u``.
+def matched_coefficients(
+    estimator: AnnihilationEstimator, params: dict[str, float], known=None
+) -> dict[str, float]:
+    """The model's coefficients from the reported estimates (the reporting map undone).
 
     Args:
-        estimator: The annihilation estimator whose model and filter the detector uses.
-        params: The reported estimates (the reporting map is undone, e.g. ``m_inv``).
-        y: Every sample so far.
-        u: The inputs held from each.
-        threshold: Detection threshold (stds).
-
-    Returns:
-        The detector, fed with the samples, and the instants [s] they decided.
+        estimator: The annihilation estimator (its unknowns, report and known values).
+        params: The reported estimates (e.g. ``m``, reported for ``m_inv``).
+        known: The known values of the stream (default: the estimator's).
     """
-    coefs = dict(estimator.core.known or {})
+    coefs = dict(estimator.known if known is None else known)
     for name in estimator.unknowns:  # undo the reporting map (e.g. m = m_inv^-1)
         shown, power = estimator.report.get(name, (name, 1.0))
         coefs[name] = params[shown] ** (1.0 / power)
-    detector = OnlineSwitchDetector(
-        estimator.model,
-        coefs,
-        estimator.dt,
-        estimator.config.filt,
-        estimate_noise_std(y),
-        threshold=threshold,
-        y_scale=y,
-    )
-    return detector, detector.update(y, u)
+    return coefs
+
+
+def start_matched_filter(
+    detector: StreamDetector,
+    i: int,
+    estimator: AnnihilationEstimator,
+    params: dict[str, float],
+    known=None,
+) -> np.ndarray:
+    """Start stream ``i``'s matched filter with the estimated coefficients; replay.
+
+    Args:
+        detector: The detection of the streams (:func:`detector_for`).
+        i: The stream.
+        estimator: The annihilation estimator whose model the detector uses (with the
+            stream's constants).
+        params: The reported estimates (the reporting map is undone, e.g. ``m_inv``).
+        known: The stream's known values (default: the estimator's).
+
+    Returns:
+        The instants [s] decided by the samples the detector's history holds.
+    """
+    coefs = matched_coefficients(estimator, params, known)
+    return detector.start(i, coefs, model=estimator.model)
 
 
 class OnlineIdentifier:
@@ -298,41 +320,68 @@ class OnlineIdentifier:
     def reset(self) -> None:
         """Forget every sample."""
         self.estimator.reset()
-        self.y: list[float] = []
-        self.u: list[float] = []
+        if not hasattr(self, "detector"):
+            self.detector = detector_for(
+                self.name, 1, self.dt, self.dwell, self.estimator, self.threshold
+            )
+            self._yb = np.zeros((1, _BUFFER))  # the samples since the last compiled call
+            self._ub = np.zeros((1, _BUFFER))
+            self._y0, self._u0 = self._yb[0], self._ub[0]
+            self._count = np.zeros(1, dtype=np.int64)
+            matched = self.detector.model is not None
+            self._matched = matched
+            self._reads_u = matched and self.detector.model.uses_input
+        self.detector.reset()
+        self._k = 0  # samples buffered
+        self._left = 1  # samples until the next compiled call
+        self._moved = False
+        self._waiting = self._matched  # the matched filter has yet to start
+        self._last_switch = 0.0
         self.switch_times: list[float] = []
         self._switch_tuple: tuple[float, ...] = ()
         self.last: OnlineEstimate | None = None
-        self.gate = motion_gate(self.dt, self.dwell)
-        self.detector = event_detector(self.name, self.dt, self.dwell, self.threshold)
 
-    def _start_matched_filter(self, params: dict[str, float]) -> np.ndarray:
-        """Start the matched filter with the current coefficients; replay the samples."""
-        self.detector, new = start_matched_filter(
-            self.estimator, params, np.asarray(self.y), np.asarray(self.u), self.threshold
-        )
-        return new
+    def _flush(self) -> tuple[float, ...]:
+        """Hand the buffered samples to the detector; the instants they decided."""
+        det = self.detector
+        self._count[0] = self._k
+        det.push_chunk(self._yb, self._ub, self._count)
+        self._k = 0
+        self._left = min(int(det.due[0] - det.n_samples[0]), _BUFFER)
+        self._moved = bool(det.moved[0])
+        k = int(det.counts[0])
+        return tuple(det.times[0, :k].tolist()) if k else ()
 
     def update(self, t: float, y: float, u: float | None = None) -> OnlineEstimate:
-        """Process the sample at ``t = n dt`` [s]; return the running estimate."""
+        """Process the sample at ``t = n dt`` [s]; return the running estimate.
+
+        The detector takes the sample into a buffer; a compiled call decides once a
+        block is due (or the buffer is full), so most samples cost a few stores.
+        """
         est = self.estimator.update(t, y, u)
-        self.y.append(float(y))
-        self.u.append(0.0 if u is None else float(u))
-        moved = self.gate.update(y)
-        identifiable = bool(est.identifiable and moved)
-        new = _NONE
-        if self.detector is not None:
-            if self.name in EVENT_KINDS:
-                new = self.detector.update(y)
-            else:
-                new = self.detector.update(y, 0.0 if u is None else u)
-        elif self.name is not None and may_start_matched_filter(moved, est):
-            new = self._start_matched_filter(est.params)
+        k = self._k
+        self._y0[k] = y
+        if self._reads_u:
+            self._u0[k] = u
+        self._k = k + 1
+        self._left -= 1
         fresh: tuple[float, ...] = ()
-        if len(new):
-            fresh = tuple(float(x) for x in new)
+        if self._left <= 0:
+            fresh = self._flush()
+        if self._waiting and self._moved and may_start_matched_filter(True, est):
+            if self._k:
+                fresh += self._flush()
+            new = start_matched_filter(self.detector, 0, self.estimator, est.params)
+            self._left = min(int(self.detector.due[0] - self.detector.n_samples[0]), _BUFFER)
+            self._waiting = False
+            fresh += tuple(new.tolist())
+        if fresh:
             self.switch_times.extend(fresh)
             self._switch_tuple = tuple(self.switch_times)
-        since = t - (self.switch_times[-1] if self.switch_times else 0.0)
-        self.last = OnlineEstimate(est, identifiable, self._switch_tuple, fresh, max(since, 0.0))
+            self._last_switch = fresh[-1]
+        since = t - self._last_switch
+        self.last = OnlineEstimate(
+            est, bool(est.identifiable and self._moved), self._switch_tuple, fresh,
+            since if since > 0.0 else 0.0,
+        )  # fmt: skip
         return self.last
