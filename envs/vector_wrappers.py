@@ -4,10 +4,11 @@
 :class:`~.vector.ImpulsiveVectorEnv`: the same features appended to every copy's
 observation, with the same numbers as a single wrapped env on the same seed (tested).
 The annihilation estimate of all copies is one
-:class:`~impulsive_gym.estimators.batched.BatchAnnihilationEstimator` update per step;
-the motion gate and the switch detectors of :mod:`~impulsive_gym.estimators.online`
-keep each copy's samples in arrays and run, copy by copy, only at their own block
-boundaries (every half window), where the single wrapper's run too.
+:class:`~impulsive_gym.estimators.batched.BatchAnnihilationEstimator` update per step,
+and their detection (the motion gate and the switch detector,
+:class:`~impulsive_gym.estimators.switching.StreamDetector`, one stream per copy) one
+compiled call per step; the only per-copy Python is the matched filter's start (once per
+copy and episode) and the instants a step decided.
 """
 
 from __future__ import annotations
@@ -20,19 +21,17 @@ import numpy as np
 from impulsive_gym.estimators.batched import BatchAnnihilationEstimator, BatchEstimate
 from impulsive_gym.estimators.online import (
     DETECT_RTOL,
-    event_detector,
+    detector_for,
+    matched_coefficients,
     may_start_matched_filter,
-    motion_gate,
-    start_matched_filter,
 )
-from impulsive_gym.estimators.presets import DEFAULT_DWELL, make_estimator
+from impulsive_gym.estimators.presets import DEFAULT_DWELL, make_estimator, model_values
 from impulsive_gym.estimators.switching import DEFAULT_THRESHOLD
 
 from .vector import ImpulsiveVectorEnv
 from .wrappers import check_known, features_box, preset_kwargs
 
 _F32_MAX = float(np.finfo(np.float32).max)
-_NEVER = np.iinfo(np.int64).max  # no decision due (the matched filter has not started)
 
 
 class VectorEstimatorWrapper(gym.vector.VectorWrapper):
@@ -96,26 +95,19 @@ class VectorEstimatorWrapper(gym.vector.VectorWrapper):
             **self._common,
         )
         self._kwargs = kwargs
-        self._singles: dict[str, Any] = {}  # single estimators: the matched filter's models
-        single_est = self._estimator_of(0)
+        single_est = make_estimator(
+            self.name, self.dt, dwell=self.dwell, switch_gate=False, **kwargs[0]
+        )
+        self._single = single_est  # the model, unknowns and report of every copy
         self.uses_input = single_est.model.uses_input
-        self._rows = np.arange(n)
         self.param_names = tuple(
             single_est.report.get(name, (name, 1.0))[0] for name in single_est.unknowns
         )
         n_p = len(self.param_names)
         self.single_observation_space = features_box(base.single_observation_space, n_p)
         self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, n)
-        self._capacity = (base.max_episode_steps or 1000) + 2
-        self._y = np.zeros((n, self._capacity))
-        self._u = np.zeros((n, self._capacity))
-        self._gates = [motion_gate(self.dt, self.dwell) for _ in range(n)]
-        self._moved = np.zeros(n, dtype=bool)
-        self._detectors: list[Any] = [
-            event_detector(self.name, self.dt, self.dwell, self.threshold) for _ in range(n)
-        ]
-        self._kind = self._detectors[0] is not None  # switches are events of the output
-        self._next_decision = np.full(n, _NEVER)  # the n at which the matched filter decides
+        self.detector = detector_for(self.name, n, self.dt, self.dwell, single_est, self.threshold)
+        self._matched = self.detector.model is not None  # the matched filter, not events
         self._last_switch = np.zeros(n)
         self._pending_y = np.zeros(n)
         self._fresh = np.ones(n, dtype=bool)  # nothing processed since the reset
@@ -145,67 +137,40 @@ class VectorEstimatorWrapper(gym.vector.VectorWrapper):
             if kwargs != self._kwargs[i]:
                 self._kwargs[i] = kwargs
                 self.estimator.set_known(i, self._known_of(kwargs))
-            self._gates[i].reset()
-            if self._kind:
-                self._detectors[i].reset()
-            else:
-                self._detectors[i] = None
         self.estimator.reset(which)
-        self._moved[which] = False
-        self._next_decision[which] = _NEVER
+        self.detector.reset(which)
         self._last_switch[which] = 0.0
         self._fresh[which] = True
 
     def _feed(self, y: np.ndarray, u: np.ndarray, t: np.ndarray, active: np.ndarray | None) -> None:
         """One sample of the ``active`` copies (all if None); their features at time ``t``."""
         est = self.estimator.update(y, u, active)
-        n = est.n_samples
-        on = np.ones(len(n), dtype=bool) if active is None else active
-        if int(n.max()) > self._capacity:
-            self._grow(int(n.max()))
-        rows = np.flatnonzero(on) if active is not None else self._rows
-        self._y[rows, n[rows] - 1] = y[rows]
-        self._u[rows, n[rows] - 1] = u[rows]
-        gate = self._gates[0]
-        gate_due = on & ~self._moved & (n >= gate.first) & (n % gate.every == 0)
-        for i in np.flatnonzero(gate_due).tolist():
-            self._moved[i] = self._gates[i].check(self._y[i, : n[i]])
-        new_switches = np.empty(len(n), dtype=object)
-        if self._kind:
-            first, every = self._detectors[0].first, self._detectors[0].every
-            due = on & (n >= first) & ((n - first) % every == 0)
-            for i in np.flatnonzero(due).tolist():
-                self._note(i, self._detectors[i].decide(self._y[i, : n[i]]), new_switches)
-        else:
-            for i in np.flatnonzero(on & (n >= self._next_decision)).tolist():
-                det = self._detectors[i]
-                self._note(i, det.decide(self._y[i, : n[i]], self._u[i, : n[i]]), new_switches)
-                self._next_decision[i] = det.due_at
-            ready = on & self._moved & (self._next_decision == _NEVER)
+        on = np.ones(self.num_envs, dtype=bool) if active is None else active
+        det = self.detector
+        counts = det.push(y, u, active)
+        moved = det.moved
+        new_switches = np.empty(self.num_envs, dtype=object)
+        if counts.any():
+            for i in np.flatnonzero(counts).tolist():
+                self._note(i, det.new(i), new_switches)
+        if self._matched:
+            ready = on & moved & ~det.started
             for name in self.param_names:  # the start rule, vectorised (a prefilter)
                 v = est.params[name]
                 ready &= (est.rel_stderr[name] < DETECT_RTOL) & np.isfinite(v) & (v != 0)
             for i in np.flatnonzero(ready).tolist():
                 stream = est.stream(i)
-                if not may_start_matched_filter(True, stream):
-                    continue
-                det, new = start_matched_filter(
-                    self._estimator_of(i),
-                    stream.params,
-                    self._y[i, : n[i]],
-                    self._u[i, : n[i]],
-                    self.threshold,
-                )
-                self._detectors[i] = det
-                self._next_decision[i] = det.due_at
-                self._note(i, new, new_switches)
+                if may_start_matched_filter(True, stream):
+                    known = model_values(self._kwargs[i].get("known", {}))
+                    coefs = matched_coefficients(self._single, stream.params, known)
+                    self._note(i, det.start(i, coefs), new_switches)
         self._last = est
         self._new_switches = new_switches
         feats = np.empty_like(self._features)
         for c, name in enumerate(self.param_names):
             feats[:, c] = est.params[name]
         feats[:, -2] = np.maximum(t - self._last_switch, 0.0)
-        feats[:, -1] = est.identifiable & self._moved
+        feats[:, -1] = est.identifiable & moved
         np.nan_to_num(feats, copy=False, nan=0.0, posinf=_F32_MAX, neginf=-_F32_MAX)
         np.clip(feats, -_F32_MAX, _F32_MAX, out=feats)
         if self.hold:  # not identifiable: the parameters held since the copy's last 1
@@ -213,26 +178,11 @@ class VectorEstimatorWrapper(gym.vector.VectorWrapper):
             feats[held, :-2] = self._features[held, :-2]
         self._features = feats if active is None else np.where(on[:, None], feats, self._features)
 
-    def _estimator_of(self, i: int) -> Any:
-        """A single estimator with copy ``i``'s constants (the matched filter's model)."""
-        key = repr(sorted(self._kwargs[i].items()))
-        if key not in self._singles:
-            self._singles[key] = make_estimator(
-                self.name, self.dt, dwell=self.dwell, switch_gate=False, **self._kwargs[i]
-            )
-        return self._singles[key]
-
     def _note(self, i: int, new: np.ndarray, out: np.ndarray) -> None:
+        """Copy ``i``'s instants decided at this step (after those already noted)."""
         if len(new):
-            out[i] = tuple(float(x) for x in new)
+            out[i] = (out[i] or ()) + tuple(new.tolist())
             self._last_switch[i] = float(new[-1])
-
-    def _grow(self, n: int) -> None:
-        """Make room for ``n`` samples per copy (episodes longer than the time limit)."""
-        extra = max(n, 2 * self._capacity) - self._capacity
-        self._y = np.pad(self._y, ((0, 0), (0, extra)))
-        self._u = np.pad(self._u, ((0, 0), (0, extra)))
-        self._capacity += extra
 
     def _clear(self, which: np.ndarray) -> None:
         """The features of copies that have processed nothing yet (as the single wrapper's)."""
