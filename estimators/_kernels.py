@@ -299,6 +299,17 @@ def _phi_jac(th, monos, phi, jac):
 
 
 @njit(cache=True)
+def _at_b(A, B, out):
+    """``out = A^T B`` for ``A`` ``(M, P)``, ``B`` ``(M, Q)``."""
+    for a in range(A.shape[1]):
+        for c in range(B.shape[1]):
+            s = 0.0
+            for r in range(A.shape[0]):
+                s += A[r, a] * B[r, c]
+            out[a, c] = s
+
+
+@njit(cache=True)
 def minors_solve(Gu, monos, lin_index, n_eq, theta, se):
     """Minimise ``phi(theta)^T G phi(theta)`` over several unknowns (eq. 41-42).
 
@@ -339,53 +350,32 @@ def minors_solve(Gu, monos, lin_index, n_eq, theta, se):
     th = np.empty(P)
     for p in range(P):
         th[p] = x[lin_index[p]]
-    phi = np.empty(M)
+    phi = np.empty((M, 1))
     jac = np.empty((M, P))
-    gphi = np.empty(M)
+    gphi = np.empty((M, 1))
     gj = np.empty((M, P))
     H = np.empty((P, P))
-    grad = np.empty(P)
+    grad = np.empty((P, 1))
     step = np.empty(P)
     for _ in range(8):
-        _phi_jac(th, monos, phi, jac)
-        for r in range(M):
-            s = 0.0
-            for c in range(M):
-                s += g[r, c] * phi[c]
-            gphi[r] = s
-            for c2 in range(P):
-                s2 = 0.0
-                for c in range(M):
-                    s2 += g[r, c] * jac[c, c2]
-                gj[r, c2] = s2
-        for a in range(P):
-            s = 0.0
-            for r in range(M):
-                s += jac[r, a] * gphi[r]
-            grad[a] = s
-            for c in range(P):
-                s2 = 0.0
-                for r in range(M):
-                    s2 += jac[r, a] * gj[r, c]
-                H[a, c] = s2
-        if not solve_small(H, grad, step):
+        _phi_jac(th, monos, phi[:, 0], jac)
+        _at_b(g, phi, gphi)  # g is symmetric: g^T phi = g phi
+        _at_b(g, jac, gj)
+        _at_b(jac, gphi, grad)
+        _at_b(jac, gj, H)
+        if not solve_small(H, grad[:, 0], step):
             break
         for a in range(P):
             th[a] -= step[a]
     theta[:] = th
-    _phi_jac(th, monos, phi, jac)
+    _phi_jac(th, monos, phi[:, 0], jac)
+    _at_b(G, phi, gphi)
     f = 0.0
     for r in range(M):
-        for c in range(M):
-            f += phi[r] * G[r, c] * phi[c]
+        f += phi[r, 0] * gphi[r, 0]
+    _at_b(G, jac, gj)
     normal = np.empty((P, P))
-    for a in range(P):
-        for c in range(P):
-            s = 0.0
-            for r in range(M):
-                for q in range(M):
-                    s += jac[r, a] * G[r, q] * jac[q, c]
-            normal[a, c] = s
+    _at_b(jac, gj, normal)
     _diag_inverse(normal, f / n_eq, se)
 
 
@@ -457,6 +447,20 @@ def arena(arrays: dict, names: tuple[str, ...], dtype) -> tuple:
 
 
 # ------------------------------------------------------------------ one sample
+
+
+@njit(inline="always")
+def _add_taps(ring, n, d, ia, fa, o_taps, n_taps, o_cq, o_ct, n_comb, o_w, o_tv, o_q):
+    """``Q[cq] += w (s^k h)(t - offset) * x_c`` (eq. 22-24): a bank's taps, then their sums.
+
+    ``ia[o_taps:]``: ``(k, offset, channel)`` of each tap; ``ia[o_cq:]``, ``ia[o_ct:]``,
+    ``fa[o_w:]``: each combination's entry of ``Q``, tap and weight.
+    """
+    for k in range(n_taps):
+        t = o_taps + 3 * k
+        fa[o_tv + k] = bank_tap(ring, n, ia[t], ia[t + 1], ia[t + 2], d)
+    for k in range(n_comb):
+        fa[o_q + ia[o_cq + k]] += fa[o_w + k] * fa[o_tv + ia[o_ct + k]]
 
 
 @njit(cache=True)
@@ -633,34 +637,14 @@ def _process(ys, us, active, mode, every, diag, f_ring, b_ring, ia, fa, il, fl, 
             ring_f = f_ring[i]
             bank_advance(ring_f, n, xf, d, half_dt)
             n_taps = s_f_taps // 3 if diag else f_nsq
-            for k in range(n_taps):
-                fa[o_tv + k] = bank_tap(
-                    ring_f,
-                    n,
-                    ia[o_f_taps + 3 * k],
-                    ia[o_f_taps + 3 * k + 1],
-                    ia[o_f_taps + 3 * k + 2],
-                    d,
-                )
             n_comb = s_f_cq if diag else f_csq
-            base = i * s_f_cq
-            for k in range(n_comb):
-                fa[o_q + ia[o_f_cq + k]] += fa[o_f_w + base + k] * fa[o_tv + ia[o_f_ct + k]]
+            ow = o_f_w + i * s_f_cq
+            _add_taps(ring_f, n, d, ia, fa, o_f_taps, n_taps, o_f_cq, o_f_ct, n_comb, ow, o_tv, o_q)
         else:
             n_taps = s_b_taps // 3 if diag else b_nsq
-            for k in range(n_taps):
-                fa[o_tv + k] = bank_tap(
-                    ring_b,
-                    n,
-                    ia[o_b_taps + 3 * k],
-                    ia[o_b_taps + 3 * k + 1],
-                    ia[o_b_taps + 3 * k + 2],
-                    d,
-                )
             n_comb = s_b_cq if diag else b_csq
-            base = i * s_b_cq
-            for k in range(n_comb):
-                fa[o_q + ia[o_b_cq + k]] += fa[o_b_w + base + k] * fa[o_tv + ia[o_b_ct + k]]
+            ow = o_b_w + i * s_b_cq
+            _add_taps(ring_b, n, d, ia, fa, o_b_taps, n_taps, o_b_cq, o_b_ct, n_comb, ow, o_tv, o_q)
         oG = o_Gu + i * mG
         # the minors' estimate before this sample, for the gate's refresh
         refresh = gate_on and n % gate_S == 0
