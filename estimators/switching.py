@@ -48,18 +48,36 @@ beyond ``GATE_THRESHOLD`` of its noise stds, checked in blocks of ``L // 2`` fro
 **Noise std** of ``y``, from the data alone: the median absolute deviation of the
 fourth differences (the smooth signal's fourth differences are negligible at these
 rates, and the few windows holding a switch do not move a median),
-``sigma = MAD / 0.6745 / sqrt(70)``; :func:`estimate_noise_std` over a whole record, and
-on a stream per block of :data:`NOISE_BLOCK` fourth differences, ``sigma`` being the
-median of the last :data:`NOISE_BLOCKS` blocks' values (4096 samples), or, before the
-first block is complete, the value of the samples so far (floored at ``1e-9`` of the
-largest ``|y|`` of those blocks, so that a noise-free record keeps finite scores).
+``sigma = MAD / 0.6745 / sqrt(70)``: :func:`estimate_noise_std` over a whole record; on
+a stream, the value of each block of :data:`NOISE_BLOCK` fourth differences, ``sigma``
+being the median of the last :data:`NOISE_BLOCKS` blocks' values (4096 samples), or,
+within the first block, the value of its differences so far (recomputed each time their
+number doubles), floored at ``1e-9`` of the largest ``|y|`` of those blocks so that a
+noise-free record keeps finite scores. With ``noise_std`` given, the instants are
+exactly the batch functions' on the same samples.
 
-Memory per stream (samples): the ring of ``y`` behind the local fits, ``2 L + L // 2 +
-8``; the noise blocks, ``NOISE_BLOCK + 2 NOISE_BLOCKS``; the crossing queue,
-:data:`CROSS_QUEUE`; for the matched filter, the history it replays when it starts,
-:data:`REPLAY` samples of ``y`` and ``u``, its filter bank (``(N + 1) C`` rings of about
-one support), the residual (two supports) and the scores (about two supports). Nothing
-grows with the stream.
+Memory per stream, in float64 (``L``: the fits' half window in samples, ``w = L_m // 2``
+with ``L_m`` the matched filter's support in samples), all fixed at construction:
+
+* the ring of ``y`` behind the local fits, ``2 (2 L + L // 2 + 8)`` (mirrored, so a
+  window is contiguous);
+* the noise blocks, ``2 NOISE_BLOCK + 2 NOISE_BLOCKS`` (block, scratch, values, maxima);
+* the crossing queue, :data:`CROSS_QUEUE` (exact while the crossings between two
+  significant centres are at most twice as many; beyond, the reported one is later
+  than the middle);
+* the matched filter: the history it replays when it starts, :data:`REPLAY` samples of
+  ``y`` and ``u`` (a start later than that sees only the last :data:`REPLAY` samples,
+  as the batch detector would a record that begins there); its bank, ``(N_h + 1) C``
+  rings of about one support; the residual, ``2 (L_m + 3 w + 4)``; scores and weights,
+  ``2 (L_m + 4 w + 8)``.
+
+Nothing grows with the stream: the pendulum's 1e6 samples run at the first samples'
+cost (tested).
+
+The kernels take a few flat arrays (their layout: the ``_``-prefixed column and offset
+constants below) because a compiled call costs about 70 ns per argument, and the
+per-sample work is written inline in :func:`detect_run` because a call per sample would
+cost more than the work (numba's reference counting of the array arguments).
 """
 
 from __future__ import annotations
@@ -89,10 +107,13 @@ _INF = np.iinfo(np.int64).max // 4  # "never" as a sample count
 (
     _N, _DUE, _G_OPEN, _G_NEXT, _E_NEXT, _E_LAST, _E_PREVS, _Q_HEAD, _Q_SIZE, _Q_LEN,
     _Z_BLOCKS, _Z_FILL, _M_ON, _M_BASE, _M_M, _M_NEXT, _M_SCORED, _OUT_N,
-    _POS, _G_AT, _E_AT, _H_POS, _M_POS, _NI,
-) = range(24)  # fmt: skip
+    _POS, _G_AT, _E_AT, _H_POS, _M_POS, _Z_PFILL, _NI,
+) = range(25)  # fmt: skip
 # Columns of the float state ``fv``.
-_LAST_Y, _LAST_U, _G_VMAX, _E_PREVV, _Z_SIG, _Z_MAX, _Z_BMAX, _M_SIGMA, _M_CNORM, _NF = range(10)
+(
+    _LAST_Y, _LAST_U, _G_VMAX, _E_PREVV, _Z_SIG, _Z_MAX, _Z_BMAX, _Z_PSIG, _M_SIGMA, _M_CNORM,
+    _NF,
+) = range(11)  # fmt: skip
 # The float parameters ``pf``.
 _DT, _NOISE, _G_LEVEL, _E_LEVEL, _M_THR, _HALF_DT, _NPF = range(7)
 # The integer parameters ``pi``: the detectors' sizes, then offsets into each stream's
@@ -188,14 +209,21 @@ def estimate_noise_std(y: np.ndarray) -> float:
 
 @njit(cache=True)
 def _noise_now(i, pi, iv, fv, buf):
-    """Stream ``i``'s noise std now (the blocks' median, or the first block so far)."""
+    """Stream ``i``'s noise std now: the blocks' median, or the first block's so far.
+
+    Within the first block the value of its 4th differences is recomputed each time
+    their number has doubled (8, 16, ... ``NOISE_BLOCK``), so it costs ``O(NOISE_BLOCK)``
+    in all; inf before 6 of them (the 10 samples of :func:`estimate_noise_std`).
+    """
     if iv[i, _Z_BLOCKS] > 0:
         return max(fv[i, _Z_SIG], 1e-9 * max(fv[i, _Z_MAX], fv[i, _Z_BMAX]))
     fill = iv[i, _Z_FILL]
-    if fill < 6:  # fewer than the 10 samples of estimate_noise_std
+    if fill < 6:
         return math.inf
-    o = pi[_O_NZB]
-    return max(_mad_sigma(buf[i], o, fill, buf[i, pi[_O_SEL] :]), 1e-9 * fv[i, _Z_BMAX])
+    if fill >= 2 * iv[i, _Z_PFILL]:
+        fv[i, _Z_PSIG] = _mad_sigma(buf[i], pi[_O_NZB], fill, buf[i, pi[_O_SEL] :])
+        iv[i, _Z_PFILL] = fill
+    return max(fv[i, _Z_PSIG], 1e-9 * fv[i, _Z_BMAX])
 
 
 @njit(cache=True)
@@ -231,11 +259,18 @@ def _fits(i, c_lo, c_hi, L, ok, pi, kv, buf):
     o, R, ov = pi[_O_YR], pi[_RY], pi[_O_V]
     row = buf[i]
     s = o + (c_lo - L) % R
+    width = 2 * L + 1
+    quads = width - width % 4
     for c in range(c_lo, c_hi + 1):
-        v = 0.0
-        for m in range(2 * L + 1):
-            v += kv[ok + m] * row[s + m]
-        row[ov + c - c_lo] = v
+        v0 = v1 = v2 = v3 = 0.0  # four partial sums: one chain's latency is the cost
+        for m in range(0, quads, 4):
+            v0 += kv[ok + m] * row[s + m]
+            v1 += kv[ok + m + 1] * row[s + m + 1]
+            v2 += kv[ok + m + 2] * row[s + m + 2]
+            v3 += kv[ok + m + 3] * row[s + m + 3]
+        for m in range(quads, width):
+            v0 += kv[ok + m] * row[s + m]
+        row[ov + c - c_lo] = (v0 + v1) + (v2 + v3)
         s += 1
         if s == o + R:
             s = o
