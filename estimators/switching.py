@@ -49,8 +49,9 @@ beyond ``GATE_THRESHOLD`` of its noise stds, checked in blocks of ``L // 2`` fro
 fourth differences (the smooth signal's fourth differences are negligible at these
 rates, and the few windows holding a switch do not move a median),
 ``sigma = MAD / 0.6745 / sqrt(70)``: :func:`estimate_noise_std` over a whole record; on
-a stream, the value of each block of :data:`NOISE_BLOCK` fourth differences, ``sigma``
-being the median of the last :data:`NOISE_BLOCKS` blocks' values (4096 samples), or,
+a stream, ``median |d4| / 0.6745 / sqrt(70)`` of each block of :data:`NOISE_BLOCK`
+fourth differences (not centred: one selection a block), ``sigma`` being the median of
+the last :data:`NOISE_BLOCKS` blocks' values (4096 samples), or,
 within the first block, the value of its differences so far (recomputed each time their
 number doubles), floored at ``1e-9`` of the largest ``|y|`` of those blocks so that a
 noise-free record keeps finite scores. With ``noise_std`` given, the instants are
@@ -177,16 +178,21 @@ def _median(a, lo, n):
 
 
 @njit(cache=True)
-def _mad_sigma(d4, lo, n, work):
+def _mad_sigma(d4, lo, n, work, centred):
     """``median |d4 - median d4| / 0.6745 / sqrt(70)`` of ``d4[lo : lo + n]``.
 
-    The noise std behind the fourth differences; ``work`` (``n`` or more) is reordered.
+    The noise std behind the fourth differences; not ``centred``: ``median |d4|`` (the
+    streams' blocks: one selection instead of two, the smooth signal's median 4th
+    difference being negligible); ``work`` (``n`` or more) is reordered.
     """
+    if centred:
+        for t in range(n):
+            work[t] = d4[lo + t]
+        med = _median(work, 0, n)
+    else:
+        med = 0.0
     for t in range(n):
-        work[t] = d4[lo + t]
-    med = _median(work, 0, n)
-    for t in range(n):
-        work[t] = abs(work[t] - med)
+        work[t] = abs(d4[lo + t] - med)
     return _median(work, 0, n) / _MAD
 
 
@@ -196,7 +202,7 @@ def noise_sigma(y):
     d4 = np.empty(y.shape[0] - 4)
     for j in range(d4.shape[0]):
         d4[j] = _d4(y[j], y[j + 1], y[j + 2], y[j + 3], y[j + 4])
-    return _mad_sigma(d4, 0, d4.shape[0], np.empty(d4.shape[0]))
+    return _mad_sigma(d4, 0, d4.shape[0], np.empty(d4.shape[0]), True)
 
 
 def estimate_noise_std(y: np.ndarray) -> float:
@@ -221,7 +227,7 @@ def _noise_now(i, pi, iv, fv, buf):
     if fill < 6:
         return math.inf
     if fill >= 2 * iv[i, _Z_PFILL]:
-        fv[i, _Z_PSIG] = _mad_sigma(buf[i], pi[_O_NZB], fill, buf[i, pi[_O_SEL] :])
+        fv[i, _Z_PSIG] = _mad_sigma(buf[i], pi[_O_NZB], fill, buf[i, pi[_O_SEL] :], False)
         iv[i, _Z_PFILL] = fill
     return max(fv[i, _Z_PSIG], 1e-9 * fv[i, _Z_BMAX])
 
@@ -232,7 +238,7 @@ def _noise_block(i, pi, iv, fv, buf):
     K, ob, os, om = pi[_K], pi[_O_NZB], pi[_O_NZS], pi[_O_NZM]
     b = iv[i, _Z_BLOCKS]
     work = buf[i, pi[_O_SEL] :]
-    buf[i, os + b % K] = _mad_sigma(buf[i], ob, pi[_B], work)
+    buf[i, os + b % K] = _mad_sigma(buf[i], ob, pi[_B], work, False)
     buf[i, om + b % K] = fv[i, _Z_BMAX]
     b += 1
     k = min(b, K)
@@ -251,26 +257,31 @@ def _noise_block(i, pi, iv, fv, buf):
 
 
 @njit(cache=True)
-def _fits(i, c_lo, c_hi, L, ok, pi, kv, buf):
-    """``v_c = sum_m k_m y_{c - L + m}`` for ``c_lo <= c <= c_hi`` into the scratch ``_O_V``.
+def _fits(i, c_lo, c_hi, L, slope, pi, kv, ok, buf):
+    """The local fits ``v_c`` for ``c_lo <= c <= c_hi`` into the scratch at ``_O_V``.
 
-    ``kv[ok:]`` the weights; ``y`` from the mirrored ring of the stream's samples.
+    ``v_c = sum_m k_m y_{c + m}``, ``m = -L .. L``: the mean (``k_m = kv[ok]``) or the
+    slope of a least-squares line (``k_m = m kv[ok + L + 1]``) of the window; ``y`` from
+    the mirrored ring. The window's sums ``S0 = sum y``, ``S1 = sum m y`` are computed
+    at ``c_lo`` and then moved one sample at a time,
+    ``S1 <- S1 - S0 + (L + 1) y_{c - L} + L y_{c + L + 1}``, ``S0 <- S0 - y_{c - L} +
+    y_{c + L + 1}`` (O(1) a centre; a block is a few of them, so rounding cannot build
+    up).
     """
     o, R, ov = pi[_O_YR], pi[_RY], pi[_O_V]
     row = buf[i]
-    s = o + (c_lo - L) % R
-    width = 2 * L + 1
-    quads = width - width % 4
+    s = o + (c_lo - L) % R  # the window's first sample
+    s0 = s1 = 0.0
+    for m in range(-L, L + 1):
+        y = row[s + L + m]
+        s0 += y
+        s1 += m * y
+    k = kv[ok + L + 1] if slope else kv[ok]
     for c in range(c_lo, c_hi + 1):
-        v0 = v1 = v2 = v3 = 0.0  # four partial sums: one chain's latency is the cost
-        for m in range(0, quads, 4):
-            v0 += kv[ok + m] * row[s + m]
-            v1 += kv[ok + m + 1] * row[s + m + 1]
-            v2 += kv[ok + m + 2] * row[s + m + 2]
-            v3 += kv[ok + m + 3] * row[s + m + 3]
-        for m in range(quads, width):
-            v0 += kv[ok + m] * row[s + m]
-        row[ov + c - c_lo] = (v0 + v1) + (v2 + v3)
+        row[ov + c - c_lo] = (s1 if slope else s0) * k
+        old, new = row[s], row[s + 2 * L + 1]  # y_{c - L}, y_{c + L + 1}
+        s1 += (L + 1) * old + L * new - s0
+        s0 += new - old
         s += 1
         if s == o + R:
             s = o
@@ -302,7 +313,7 @@ def _events(i, c_hi, sigma, pf, pi, kv, iv, fv, buf, out):
     c_lo = max(iv[i, _E_NEXT], eL)
     if c_hi < c_lo:
         return
-    _fits(i, c_lo, c_hi, eL, pi[_O_EK], pi, kv, buf)
+    _fits(i, c_lo, c_hi, eL, pi[_KIND] == 2, pi, kv, pi[_O_EK], buf)
     level = pf[_E_LEVEL] * sigma
     last, prev_s, prev_v = iv[i, _E_LAST], iv[i, _E_PREVS], fv[i, _E_PREVV]
     head, size, length = iv[i, _Q_HEAD], iv[i, _Q_SIZE], iv[i, _Q_LEN]
@@ -337,7 +348,7 @@ def _gate_block(i, n, pf, pi, kv, iv, fv, buf):
     """The motion gate's block at sample count ``n``: new slopes, and the check if due."""
     gL, ov = pi[_GL], pi[_O_V]
     c_lo = max(iv[i, _G_NEXT], gL)
-    _fits(i, c_lo, n - 1 - gL, gL, pi[_O_GK], pi, kv, buf)
+    _fits(i, c_lo, n - 1 - gL, gL, True, pi, kv, pi[_O_GK], buf)
     vmax = fv[i, _G_VMAX]
     for c in range(c_lo, n - gL):
         vmax = max(vmax, abs(buf[i, ov + c - c_lo]))
@@ -390,12 +401,20 @@ def _scores(i, j_lo, j_hi, m_end, pi, kv, iv, fv, buf, zall):
     e_full = kv[oh2 + mL + 1]
     scale = fv[i, _M_SIGMA] * fv[i, _M_CNORM]
     base = iv[i, _M_BASE]
+    row = buf[i]
     for j in range(j_lo, j_hi + 1):
         hi = min(mL + 1, m_end - j)
         s = orr + j % Rr
-        m = 0.0
-        for tap in range(hi):
-            m += buf[i, s + tap] * kv[oh + tap]
+        m0 = m1 = m2 = m3 = 0.0  # four partial sums, as in _fits
+        quads = hi - hi % 4
+        for tap in range(0, quads, 4):
+            m0 += row[s + tap] * kv[oh + tap]
+            m1 += row[s + tap + 1] * kv[oh + tap + 1]
+            m2 += row[s + tap + 2] * kv[oh + tap + 2]
+            m3 += row[s + tap + 3] * kv[oh + tap + 3]
+        for tap in range(quads, hi):
+            m0 += row[s + tap] * kv[oh + tap]
+        m = (m0 + m1) + (m2 + m3)
         lo = min(max(mL - j, 0), mL + 1)
         energy = max(kv[oh2 + hi] - kv[oh2 + min(lo, hi)], 0.0)
         std = scale * math.sqrt(energy / e_full)
