@@ -169,6 +169,7 @@ def seed_thermostat_config() -> EstimatorConfig:
 def _pencil(est: AnnihilationEstimator, t, y, u=None) -> np.ndarray:
     """The square pencil ``Q`` (groups, rows, columns, samples) of a whole record."""
     u = np.zeros_like(y) if u is None else u
+    est.reset()  # the record from its start, whatever the estimator ran before
     Q = est.pencil(t, y, u, all_rows=False)
     est.reset()  # the estimator runs the record again from the start
     return Q

@@ -7,17 +7,27 @@ Gymnasium's ``Pendulum-v1`` through ``gymnasium.make`` (steps/s) and its numpy
 single env (``gymnasium.make``), the same with :class:`~impulsive_gym.envs.EstimatorWrapper`,
 the native vector env at ``num_envs`` copies with and without
 :class:`~impulsive_gym.envs.vector_wrappers.VectorEstimatorWrapper`, the pymunk single
-env, and the batch estimator (``AnnihilationEstimator.run`` over a record of
+env, the batch estimator (``AnnihilationEstimator.run`` over a record of
 :data:`BATCH_SAMPLES` samples, the estimate solved at its end as in
-``benchmarks/bench_estimators.py``; samples/s). Every env runs a fixed random input (zero
-input lets the ball and the block come to rest, which is not the work a training run
-sees).
+``benchmarks/bench_estimators.py``; samples/s), the online estimator's cost per sample
+(one stream, and per stream at ``num_envs`` streams), and stage 2 of
+:func:`~impulsive_gym.estimators.identify` on a :data:`STAGE2_SAMPLES`-sample record
+(stage 1 and the first detection untimed). Then stage 2 on a 100,000-sample 1 kHz
+pendulum record, and the first-call time of ``impulsive-gym estimate`` (numba compiles
+every kernel into an empty cache) and the second (the cache loaded), each a fresh
+process. Every env runs a fixed random input (zero input lets the ball and the block
+come to rest, which is not the work a training run sees).
 """
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+import tempfile
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -26,9 +36,14 @@ import numpy as np
 from impulsive_gym.envs import ENVS, EstimatorWrapper
 from impulsive_gym.envs.vector_wrappers import VectorEstimatorWrapper
 from impulsive_gym.estimators import make_estimator
+from impulsive_gym.estimators.annihilation import AnnihilationEstimator
+from impulsive_gym.estimators.identify import run_stage1, run_stage2
+from impulsive_gym.estimators.presets import DEFAULT_DWELL
 
 NOISE = 0.03  # noise std of the measured output (output units) in every measurement
 BATCH_SAMPLES = 20_000  # samples of the record behind the batch estimator's rate
+STAGE2_SAMPLES = 5_000  # samples of each plant's record behind the stage-2 row
+STAGE2_LONG = (100_000, 0.001)  # samples and sample period [s] of the long pendulum record
 
 
 def _rate(step: Callable[[int], Any], seconds: float) -> float:
@@ -78,22 +93,30 @@ def vector_env_rate(env: gym.vector.VectorEnv, seconds: float) -> float:
     return rate
 
 
-def batch_estimator_rate(env_id: str, seconds: float) -> float:
-    """Samples per second of the batch estimator on a record of ``BATCH_SAMPLES`` samples."""
-    env = gym.make(env_id, noise_std=NOISE, max_episode_steps=None)
+def _record(env_id: str, n: int, dt: float | None = None) -> tuple[Any, ...]:
+    """``n`` samples ``(t, y, u, env)`` of a plant under the fixed random input."""
+    kwargs = {"noise_std": NOISE, "max_episode_steps": None}
+    if dt is not None:
+        kwargs["dt"] = dt
+    env = gym.make(env_id, **kwargs)
     base = env.unwrapped
-    actions = _actions(env.action_space, BATCH_SAMPLES)
+    actions = _actions(env.action_space, n)
     _, info = env.reset(seed=0)
     y, u = [info["y_measured"]], []
-    for k in range(BATCH_SAMPLES - 1):
+    for k in range(n - 1):
         _, _, terminated, _, info = env.step(actions[k])
         u.append(float(info["input"]))
         if terminated:  # a tipped block: go on from a new episode (the cost is the same)
             _, info = env.reset()
         y.append(info["y_measured"])
     u.append(0.0)
-    y, u = np.asarray(y), np.asarray(u)
-    t = np.arange(len(y)) * base.dt
+    env.close()
+    return np.arange(n) * base.dt, np.asarray(y), np.asarray(u), base
+
+
+def batch_estimator_rate(env_id: str, seconds: float) -> float:
+    """Samples per second of the batch estimator on a record of ``BATCH_SAMPLES`` samples."""
+    t, y, u, base = _record(env_id, BATCH_SAMPLES)
     est = make_estimator(base.model_name, base.dt, **base.estimator_kwargs())
     uses_input = est.model.uses_input
 
@@ -101,8 +124,97 @@ def batch_estimator_rate(env_id: str, seconds: float) -> float:
         est.reset()
         est.run(t, y, u if uses_input else None, every=len(t), diagnostics=False)
 
-    env.close()
     return _rate(run, seconds) * len(y)
+
+
+def online_cost(env_id: str, seconds: float, num_envs: int) -> tuple[float, float]:
+    """The online estimator's cost [us a sample]: one stream, and per stream of ``num_envs``.
+
+    One stream: :meth:`~impulsive_gym.estimators.AnnihilationEstimator.update` (time
+    check, one kernel call, the :class:`~impulsive_gym.estimators.Estimate`); ``num_envs``
+    streams: one :meth:`~impulsive_gym.estimators.AnnihilationEstimator.advance` a step.
+    Both on the plant's record past the modulating rise, with its preset (switch gate on).
+    """
+    t, y, u, base = _record(env_id, BATCH_SAMPLES)
+    one = make_estimator(base.model_name, base.dt, **base.estimator_kwargs())
+    rise = one.n_switch + 1
+    one.run(t[:rise], y[:rise], u[:rise])
+    n = len(t) - rise
+
+    def single(k: int) -> None:
+        if k >= n:  # the record is spent: start again (the same cost per sample)
+            raise _Spent
+        i = rise + k
+        one.update(t[i], y[i], u[i])
+
+    many = AnnihilationEstimator(
+        one.model, one.config, one.dt, known=one.known or None, report=one.report or None,
+        switch_gate=None if one.switch_gate is None else one.switch_gate.threshold,
+        n_streams=num_envs,
+    )  # fmt: skip
+    shift = np.arange(num_envs) % 97  # the streams at other points of the record
+    for k in range(rise):
+        many.advance(y[(k + shift) % len(y)], u[(k + shift) % len(y)])
+
+    def vector(k: int) -> None:
+        i = (rise + k + shift) % len(y)
+        many.advance(y[i], u[i])
+
+    per_one = 1e6 / _rate_until_spent(single, seconds)
+    per_many = 1e6 / (_rate(vector, seconds) * num_envs)
+    return per_one, per_many
+
+
+class _Spent(Exception):
+    """The record behind a rate ran out."""
+
+
+def _rate_until_spent(step: Callable[[int], Any], seconds: float) -> float:
+    """:func:`_rate`, stopping early (with the rate so far) when ``step`` runs out."""
+    start = time.perf_counter()
+    k = 0
+    try:
+        while time.perf_counter() - start < seconds:
+            for _ in range(100):
+                step(k)
+                k += 1
+    except _Spent:
+        pass
+    return k / (time.perf_counter() - start)
+
+
+def stage2_seconds(env_id: str, n: int, dt: float | None = None) -> float:
+    """Wall time [s] of stage 2 on an ``n``-sample record (stage 1 and detection untimed)."""
+    t, y, u, base = _record(env_id, n, dt)
+    kwargs = base.estimator_kwargs()
+    if not make_estimator(base.model_name, base.dt, **kwargs).model.uses_input:
+        u = None
+    dwell = DEFAULT_DWELL[base.model_name]
+    first = run_stage1(base.model_name, t, y, u, dwell=dwell, **kwargs)
+    start = time.perf_counter()
+    run_stage2(first)
+    return time.perf_counter() - start
+
+
+def estimate_cli_seconds() -> tuple[float, float]:
+    """Wall time [s] of ``impulsive-gym estimate`` into an empty numba cache, then again.
+
+    Each a fresh process (a 2,000-sample pendulum record, stage 2); the first compiles
+    every kernel the command runs, the second loads them from the cache.
+    """
+    t, y, u, _ = _record("impulsive/FrictionPendulum-v0", 2000)
+    with tempfile.TemporaryDirectory() as tmp:
+        csv = Path(tmp) / "record.csv"
+        np.savetxt(csv, np.c_[t, y, u], delimiter=",", header="t,y,u", comments="")
+        env = {**os.environ, "NUMBA_CACHE_DIR": str(Path(tmp) / "numba")}
+        cmd = [sys.executable, "-m", "impulsive_gym.scripts.main", "estimate",
+               "friction-pendulum", str(csv)]  # fmt: skip
+        times = []
+        for _ in range(2):
+            start = time.perf_counter()
+            subprocess.run(cmd, env=env, check=True, capture_output=True)
+            times.append(time.perf_counter() - start)
+    return times[0], times[1]
 
 
 def speed_rows(seconds: float = 1.0, num_envs: int = 256) -> list[dict[str, Any]]:
@@ -183,6 +295,22 @@ def speed_rows(seconds: float = 1.0, num_envs: int = 256) -> list[dict[str, Any]
             "Pendulum-v1",
             pendulum,
         )
+        per_one, per_many = online_cost(info.id, seconds, num_envs)
+        rows.append({"what": f"{name} online estimator, 1 stream", "rate": per_one,
+                     "unit": "us/sample"})  # fmt: skip
+        rows.append({"what": f"{name} online estimator, per stream of {num_envs}",
+                     "rate": per_many, "unit": "us/sample"})  # fmt: skip
+        rows.append({"what": f"{name} stage 2, {STAGE2_SAMPLES:,} samples",
+                     "rate": stage2_seconds(info.id, STAGE2_SAMPLES), "unit": "s"})  # fmt: skip
+    n_long, dt_long = STAGE2_LONG
+    rows.append({"what": f"FrictionPendulum stage 2, {n_long:,} samples at {1 / dt_long:g} Hz",
+                 "rate": stage2_seconds("impulsive/FrictionPendulum-v0", n_long, dt_long),
+                 "unit": "s"})  # fmt: skip
+    first, second = estimate_cli_seconds()
+    rows.append({"what": "impulsive-gym estimate, first call (compiles)", "rate": first,
+                 "unit": "s"})  # fmt: skip
+    rows.append({"what": "impulsive-gym estimate, second call (cache)", "rate": second,
+                 "unit": "s"})  # fmt: skip
     return rows
 
 
@@ -195,5 +323,6 @@ def speed_table(rows: list[dict[str, Any]]) -> str:
     for r in rows:
         ratio = f"{r['ratio']:.3g}x" if "ratio" in r else "-"
         ref = r.get("reference", "-")
-        lines.append(f"| {r['what']} | {r['rate']:,.0f} | {r['unit']} | {ratio} | {ref} |")
+        rate = f"{r['rate']:,.0f}" if r["rate"] >= 100 else f"{r['rate']:.3g}"
+        lines.append(f"| {r['what']} | {rate} | {r['unit']} | {ratio} | {ref} |")
     return "\n".join(lines)

@@ -148,7 +148,12 @@ def test_simulate_bad_input_names_the_value(tmp_path, args, message):
     assert not out.exists()
 
 
-def test_bench_speed_prints_every_rate_as_a_ratio(tmp_path):
+def test_bench_speed_prints_every_rate_as_a_ratio(tmp_path, monkeypatch):
+    from impulsive_gym.scripts import speed
+
+    # the long stage-2 record and the fresh-cache compilation are the slow rows: smaller here
+    monkeypatch.setattr(speed, "STAGE2_LONG", (12_000, 0.001))
+    monkeypatch.setattr(speed, "estimate_cli_seconds", lambda: (12.5, 1.5))
     result = invoke(
         "bench", "--speed", "--seconds", "0.05", "--num-envs", "4", "--out", str(tmp_path)
     )
@@ -165,9 +170,21 @@ def test_bench_speed_prints_every_rate_as_a_ratio(tmp_path):
         for what in ("analytic", "analytic + estimator", "vector x4", "vector x4 + estimator"):
             assert f"{name} {what}" in names
         assert f"{name} batch estimator" in names
+        for what in ("online estimator, 1 stream", "online estimator, per stream of 4",
+                     "stage 2, 5,000 samples"):  # fmt: skip
+            assert f"{name} {what}" in names
     for row in rows[3:]:
-        ratio = row.split("|")[4].strip()
-        assert ratio.endswith("x") and float(ratio[:-1]) > 0
+        ratio, unit = row.split("|")[4].strip(), row.split("|")[3].strip()
+        if unit in ("steps/s", "env-steps/s", "samples/s"):
+            assert ratio.endswith("x") and float(ratio[:-1]) > 0
+        else:  # a cost: us a sample or seconds, no reference
+            assert unit in ("us/sample", "s") and ratio == "-"
+            assert float(row.split("|")[2].replace(",", "")) > 0
+    assert "FrictionPendulum stage 2, 12,000 samples at 1000 Hz" in names
+    assert names[-2:] == [
+        "impulsive-gym estimate, first call (compiles)",
+        "impulsive-gym estimate, second call (cache)",
+    ]
     assert (tmp_path / "speed.md").read_text().startswith("| measurement |")
 
 
