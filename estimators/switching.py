@@ -474,7 +474,7 @@ def _mf_block(i, m, pf, pi, kv, iv, fv, buf, out, zall):
 
 
 @njit(cache=True)
-def detect_run(y, u, count, replay, pf, pi, kv, iv, fv, buf, bank, xs, out, zall):
+def detect_run(y, u, count, replay, pf, pi, kv, iv, fv, buf, hist, bank, xs, out, zall):
     """Samples ``y[i, :count[i]]``, ``u[i, :count[i]]`` of every stream ``i``, in order.
 
     The per-sample work is written here, inline (a call per sample would cost more than
@@ -494,6 +494,7 @@ def detect_run(y, u, count, replay, pf, pi, kv, iv, fv, buf, bank, xs, out, zall
         iv: ``(N, _NI)`` integer state.
         fv: ``(N, _NF)`` float state.
         buf: ``(N, width)`` each stream's rings.
+        hist: ``(N, 2 REPLAY)`` the samples ``y``, ``u`` the matched filter replays.
         bank: ``(N, N_filter + 1, C, depth)`` the matched filter's banks.
         xs: ``(C,)`` scratch (the model functions' values).
         out: ``(N, 3, cap)`` times [s], weights, scores.
@@ -521,7 +522,7 @@ def detect_run(y, u, count, replay, pf, pi, kv, iv, fv, buf, bank, xs, out, zall
         for s in range(k):
             if replay >= 0:  # the history the matched filter replays
                 g = iv[i, _M_BASE] + s
-                ys, us = buf[i, ohy + g % Rh], buf[i, ohu + g % Rh]
+                ys, us = hist[i, ohy + g % Rh], hist[i, ohu + g % Rh]
             else:
                 ys, us = y[i, s], u[i, s]
                 if not math.isfinite(ys):  # held at the last sample
@@ -561,8 +562,8 @@ def detect_run(y, u, count, replay, pf, pi, kv, iv, fv, buf, bank, xs, out, zall
                     _events(i, n - 1 - eL, sigma, pf, pi, kv, iv, fv, buf, out)
                 if mf_wait and Rh > 0:
                     hp = iv[i, _H_POS]  # = (n - 1) mod Rh
-                    buf[i, ohy + hp] = ys
-                    buf[i, ohu + hp] = us
+                    hist[i, ohy + hp] = ys
+                    hist[i, ohu + hp] = us
                     iv[i, _H_POS] = hp + 1 if hp + 1 < Rh else 0
             if iv[i, _M_ON] != 0:
                 # the matched filter: the residual of eq. (14), alpha = 1
@@ -636,7 +637,7 @@ def _probe_norm(i, pf, pi, kv, buf, depth):
 
 
 @njit(cache=True)
-def detect_start(i, coef, gpar, sigma, pf, pi, kv, iv, fv, buf, bank, xs, out, zall):
+def detect_start(i, coef, gpar, sigma, pf, pi, kv, iv, fv, buf, hist, bank, xs, out, zall):
     """Start stream ``i``'s matched filter; replay the samples its history holds.
 
     Args:
@@ -649,7 +650,8 @@ def detect_start(i, coef, gpar, sigma, pf, pi, kv, iv, fv, buf, bank, xs, out, z
         kv: As in :func:`detect_run`.
         iv: As in :func:`detect_run`.
         fv: As in :func:`detect_run`.
-        buf: As in :func:`detect_run` (the history it replays, at ``_O_HY``, ``_O_HU``).
+        buf: As in :func:`detect_run`.
+        hist: As in :func:`detect_run` (the history it replays).
         bank: As in :func:`detect_run`.
         xs: As in :func:`detect_run`.
         out: As in :func:`detect_run` (cleared first).
@@ -673,7 +675,7 @@ def detect_start(i, coef, gpar, sigma, pf, pi, kv, iv, fv, buf, bank, xs, out, z
     iv[i, _M_M] = iv[i, _M_NEXT] = iv[i, _M_SCORED] = iv[i, _M_POS] = 0
     dummy = np.zeros((1, 1))
     return detect_run(
-        dummy, dummy, np.zeros(1, dtype=np.int64), i, pf, pi, kv, iv, fv, buf, bank, xs,
+        dummy, dummy, np.zeros(1, dtype=np.int64), i, pf, pi, kv, iv, fv, buf, hist, bank, xs,
         out, zall,
     )  # fmt: skip
 
@@ -831,7 +833,7 @@ class StreamDetector:
         rz = mL + 4 * mw + 8  # scores: a block's, their +-w neighbours, the finish's
         layout = [  # each stream's rings, in its row of buf
             ("yr", 2 * ry), ("nzb", NOISE_BLOCK), ("nzs", NOISE_BLOCKS), ("nzm", NOISE_BLOCKS),
-            ("cq", int(queue) if kind else 1), ("hy", int(replay)), ("hu", int(replay)),
+            ("cq", int(queue) if kind else 1),
             ("coef", n_terms), ("gpar", 2 * n_ch), ("rr", 2 * rr), ("zr", rz), ("wr", rz),
             ("v", max(g_every, e_every) + 2), ("sel", NOISE_BLOCK),
         ]  # fmt: skip
@@ -848,7 +850,7 @@ class StreamDetector:
             _LAG: lag, _N_TERMS: n_terms, _N_CH: n_ch, _N_STAGES: n_stages,
             _O_YR: offs["yr"], _RY: ry, _O_NZB: offs["nzb"], _B: NOISE_BLOCK,
             _O_NZS: offs["nzs"], _K: NOISE_BLOCKS, _O_NZM: offs["nzm"], _O_CQ: offs["cq"],
-            _Q: int(queue) if kind else 1, _O_HY: offs["hy"], _O_HU: offs["hu"],
+            _Q: int(queue) if kind else 1, _O_HY: 0, _O_HU: int(replay),
             _RH: int(replay), _O_COEF: offs["coef"], _O_GPAR: offs["gpar"],
             _O_RR: offs["rr"], _RR: rr, _O_ZR: offs["zr"], _O_WR: offs["wr"], _RZ: rz,
             _O_V: offs["v"], _O_SEL: offs["sel"], _O_GK: k_offs[0], _O_EK: k_offs[1],
@@ -881,7 +883,12 @@ class StreamDetector:
         self._ones = np.ones(N, dtype=np.int64)
         self._zeros = np.zeros((N, 1))
         self._xs = np.zeros(n_ch)
-        self._args = (self._pf, self._pi, self._kv, self._iv, self._fv, self._buf, self._bank)
+        # the matched filter's history, apart: written only until it starts (its rows
+        # would otherwise spread the rings' hot rows over many pages)
+        self._hist = np.zeros((N, 2 * int(replay)))
+        self._args = (
+            self._pf, self._pi, self._kv, self._iv, self._fv, self._buf, self._hist, self._bank,
+        )  # fmt: skip
         self._tail = (self._xs, self._out)
         self.reset()
 
@@ -890,7 +897,7 @@ class StreamDetector:
     @property
     def nbytes(self) -> int:
         """Bytes of state per stream (every ring included)."""
-        per = self._iv.nbytes + self._fv.nbytes + self._buf.nbytes + self._out.nbytes
+        per = sum(a.nbytes for a in (self._iv, self._fv, self._buf, self._hist, self._out))
         if self.model is not None:
             per += self._bank.nbytes
         return per // self.n_streams
@@ -1001,7 +1008,7 @@ class StreamDetector:
     def finish(self, i: int = 0, zall=None) -> np.ndarray:
         """Decide stream ``i``'s last positions (the end of its record); the instants [s]."""
         zall = self._none if zall is None else zall
-        pf, pi, kv, iv, fv, buf, _ = self._args
+        pf, pi, kv, iv, fv, buf, *_ = self._args
         self._check(detect_finish(int(i), pf, pi, kv, iv, fv, buf, self._out, zall))
         return self.new(i)
 
