@@ -23,6 +23,7 @@ sample do not grow with the stream.
 from __future__ import annotations
 
 import math
+from types import SimpleNamespace
 from typing import NamedTuple
 
 import numpy as np
@@ -316,6 +317,16 @@ class OnlineIdentifier:
     def param_names(self) -> tuple[str, ...]:
         """Names of the reported parameters, in observation order."""
         return tuple(self.estimator.report.get(n, (n, 1.0))[0] for n in self.estimator.unknowns)
+
+    @property
+    def moved(self) -> bool:
+        """Whether the output has moved beyond its noise (the motion gate is open)."""
+        return self._moved
+
+    @property
+    def gate(self) -> SimpleNamespace:
+        """The motion gate's state: ``gate.open`` (as :attr:`moved`)."""
+        return SimpleNamespace(open=self._moved)
 
     def reset(self) -> None:
         """Forget every sample."""
