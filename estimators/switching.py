@@ -400,6 +400,7 @@ def _scores(i, j_lo, j_hi, m_end, pi, kv, iv, fv, buf, zall):
     orr, Rr, oz, ow, Rz = pi[_O_RR], pi[_RR], pi[_O_ZR], pi[_O_WR], pi[_RZ]
     e_full = kv[oh2 + mL + 1]
     scale = fv[i, _M_SIGMA] * fv[i, _M_CNORM]
+    inv_scale, inv_e = 1.0 / scale, 1.0 / e_full
     base = iv[i, _M_BASE]
     row = buf[i]
     for j in range(j_lo, j_hi + 1):
@@ -416,12 +417,18 @@ def _scores(i, j_lo, j_hi, m_end, pi, kv, iv, fv, buf, zall):
             m0 += row[s + tap] * kv[oh + tap]
         m = (m0 + m1) + (m2 + m3)
         lo = min(max(mL - j, 0), mL + 1)
-        energy = max(kv[oh2 + hi] - kv[oh2 + min(lo, hi)], 0.0)
-        std = scale * math.sqrt(energy / e_full)
-        buf[i, oz + j % Rz] = m / std if energy > 1e-9 * e_full else 0.0
-        buf[i, ow + j % Rz] = m / energy if energy > 0 else 0.0
+        if lo == 0 and hi == mL + 1:  # the whole template: std = sigma c_norm
+            z, wgt = m * inv_scale, m * inv_e
+        else:  # the part of h inside the record
+            energy = max(kv[oh2 + hi] - kv[oh2 + min(lo, hi)], 0.0)
+            std = scale * math.sqrt(energy / e_full)
+            z = m / std if energy > 1e-9 * e_full else 0.0
+            wgt = m / energy if energy > 0 else 0.0
+        k = j % Rz
+        row[oz + k] = z
+        row[ow + k] = wgt
         if base + j < zall.shape[0]:
-            zall[base + j] = buf[i, oz + j % Rz]
+            zall[base + j] = z
     iv[i, _M_SCORED] = j_hi + 1
 
 
