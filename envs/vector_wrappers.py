@@ -171,7 +171,8 @@ class VectorEstimatorWrapper(gym.vector.VectorWrapper):
             feats[:, c] = est.params[name]
         feats[:, -2] = np.maximum(t - self._last_switch, 0.0)
         feats[:, -1] = est.identifiable & moved
-        np.nan_to_num(feats, copy=False, nan=0.0, posinf=_F32_MAX, neginf=-_F32_MAX)
+        # NaN -> 0, +-inf and beyond -> +-float32 max (nan_to_num then clip took 14 us)
+        np.copyto(feats, 0.0, where=np.isnan(feats))
         np.clip(feats, -_F32_MAX, _F32_MAX, out=feats)
         if self.hold:  # not identifiable: the parameters held since the copy's last 1
             held = feats[:, -1] == 0.0
