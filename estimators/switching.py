@@ -90,9 +90,12 @@ from collections.abc import Mapping
 import numpy as np
 from numba import njit
 
+from ._cache import configure
 from ._kernels import bank_advance, bank_depth, bank_tap, g_value
 from .filters import BSplineFilter
 from .model import ModelDescription
+
+configure()  # a writable cache directory before the first @njit(cache=True) below
 
 DEFAULT_THRESHOLD = 4.5  # |m| / std(m) at a switch (7e-6 two-sided Gaussian tail)
 GATE_THRESHOLD = 6.0  # stds of the local slope that count as motion
