@@ -182,6 +182,44 @@ def bank_run(ring, n0, x, d, half_dt, taps, out):
             out[t, s] = bank_tap(ring, n0 + s, taps[t, 0], taps[t, 1], taps[t, 2], d)
 
 
+# ------------------------------------------------------------------ medians
+
+
+@njit(cache=True)
+def select_kth(a, lo, n, k):
+    """The ``k``-th smallest of ``a[lo : lo + n]``, partitioning it in place (Wirth)."""
+    left, right, k = lo, lo + n - 1, lo + k
+    while left < right:
+        x = a[k]
+        i, j = left, right
+        while i <= j:
+            while a[i] < x:
+                i += 1
+            while x < a[j]:
+                j -= 1
+            if i <= j:
+                a[i], a[j] = a[j], a[i]
+                i += 1
+                j -= 1
+        if j < k:
+            left = i
+        if k < i:
+            right = j
+    return a[k]
+
+
+@njit(cache=True)
+def median_of(a, lo, n):
+    """The median of ``a[lo : lo + n]`` (``n >= 1``; reorders it), as ``numpy.median``."""
+    hi = select_kth(a, lo, n, n // 2)
+    if n % 2:
+        return hi
+    below = a[lo]  # the largest of the lower half, which the partition left below
+    for t in range(lo + 1, lo + n // 2):
+        below = max(below, a[t])
+    return 0.5 * (below + hi)
+
+
 # ------------------------------------------------------------------ small solvers
 
 
@@ -413,7 +451,7 @@ FLOAT_ARRAYS = (
     "last_y", "last_u", "G", "f_w", "b_w", "g_acc", "g_pend", "g_tail", "g_block",
     "g_med", "g_sigma", "g_theta", "g_limit", "theta", "se", "value", "rel", "gamma",
     "zeta", "g_par", "alpha_tab", "omega", "power", "noise_gram", "fscalars", "w_q",
-    "w_gv", "w_xb", "w_xf", "w_tv", "w_th", "w_ss", "w_v", "w_thp", "w_trig",
+    "w_gv", "w_xb", "w_xf", "w_tv", "w_th", "w_ss", "w_v", "w_thp", "w_trig", "w_med",
 )  # fmt: skip
 # the int scalars, in order
 INT_SCALARS = (
@@ -568,6 +606,7 @@ def _process(ys, us, active, mode, every, diag, f_ring, b_ring, ia, fa, il, fl, 
     o_v = fl[32, 0]
     o_th_prev = fl[33, 0]
     o_trig = fl[34, 0]
+    o_w_med = fl[35, 0]
     xb = fa[o_xb : o_xb + s_xb]
     xf = fa[o_xf : o_xf + s_xf]
     d, n_switch, min_samples = ia[o_sc + 0], ia[o_sc + 1], ia[o_sc + 2]
@@ -693,15 +732,18 @@ def _process(ys, us, active, mode, every, diag, f_ring, b_ring, ia, fa, il, fl, 
                 nb = ia[o_g_nblock + i]
                 if nb > 0:
                     ob = o_g_block + i * gate_S
+                    # the block is emptied below: its median may reorder it
                     fa[o_g_med + i * NOISE_SUPPORTS + ia[o_g_nmed + i] % NOISE_SUPPORTS] = (
-                        np.median(fa[ob : ob + nb])
+                        median_of(fa, ob, nb)
                     )
                     ia[o_g_nmed + i] += 1
                 ia[o_g_nblock + i] = 0
                 km = min(ia[o_g_nmed + i], NOISE_SUPPORTS)
                 if km > 0:
                     om = o_g_med + i * NOISE_SUPPORTS
-                    sigma = np.median(fa[om : om + km]) / MAD
+                    for r in range(km):  # a copy: the ring keeps its order
+                        fa[o_w_med + r] = fa[om + r]
+                    sigma = median_of(fa, o_w_med, km) / MAD
                 else:
                     sigma = math.nan
                 fa[o_g_sigma + i] = sigma

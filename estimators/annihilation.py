@@ -291,8 +291,9 @@ class _Design:
         set_(
             self,
             "lin_index",
-            np.array([monos.index((0, p + 1)) - 1 for p in range(len(self.unknowns))],
-                     dtype=np.int64),
+            np.array(
+                [monos.index((0, p + 1)) - 1 for p in range(len(self.unknowns))], dtype=np.int64
+            ),
         )
 
     def _term_combos(self, known: Mapping[str, float]) -> list[tuple]:
@@ -476,9 +477,7 @@ class AnnihilationEstimator:
         start = design.n_switch + support  # windows wholly after the modulating rise
         n = start + NOISE_CALIBRATION * support
         noise = np.random.default_rng(0).standard_normal(n)
-        probe = AnnihilationEstimator(
-            self.model, self.config, self.dt, known=self.known or None
-        )
+        probe = AnnihilationEstimator(self.model, self.config, self.dt, known=self.known or None)
         parts = []
         for y in (noise, np.zeros(n)):
             probe.reset()
@@ -557,6 +556,7 @@ class AnnihilationEstimator:
             "w_xb": np.zeros(len(d.basis)), "w_xf": np.zeros(len(d.signals)),
             "w_tv": np.zeros(n_taps), "w_th": np.zeros(P), "w_ss": np.zeros(P),
             "w_v": np.zeros(m), "w_thp": np.zeros(P), "w_trig": np.zeros(2 * len(omegas) + 1),
+            "w_med": np.zeros(K.NOISE_SUPPORTS),
         }  # fmt: skip
         self._I, self._LI, self._iv = K.arena(ints, K.INT_ARRAYS, np.int64)
         self._F, self._LF, self._fv = K.arena(floats, K.FLOAT_ARRAYS, np.float64)

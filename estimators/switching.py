@@ -91,7 +91,7 @@ import numpy as np
 from numba import njit
 
 from ._cache import configure
-from ._kernels import bank_advance, bank_depth, bank_tap, g_value
+from ._kernels import bank_advance, bank_depth, bank_tap, g_value, median_of
 from .filters import BSplineFilter
 from .model import ModelDescription
 
@@ -146,41 +146,6 @@ def _d4(y0, y1, y2, y3, y4):
 
 
 @njit(cache=True)
-def _select(a, lo, n, k):
-    """The ``k``-th smallest of ``a[lo : lo + n]``, partitioning it in place (Wirth)."""
-    left, right, k = lo, lo + n - 1, lo + k
-    while left < right:
-        x = a[k]
-        i, j = left, right
-        while i <= j:
-            while a[i] < x:
-                i += 1
-            while x < a[j]:
-                j -= 1
-            if i <= j:
-                a[i], a[j] = a[j], a[i]
-                i += 1
-                j -= 1
-        if j < k:
-            left = i
-        if k < i:
-            right = j
-    return a[k]
-
-
-@njit(cache=True)
-def _median(a, lo, n):
-    """The median of ``a[lo : lo + n]`` (``n >= 1``; reorders it), as ``numpy.median``."""
-    hi = _select(a, lo, n, n // 2)
-    if n % 2:
-        return hi
-    below = a[lo]  # the largest of the lower half, which the partition left below
-    for t in range(lo + 1, lo + n // 2):
-        below = max(below, a[t])
-    return 0.5 * (below + hi)
-
-
-@njit(cache=True)
 def _mad_sigma(d4, lo, n, work, centred):
     """``median |d4 - median d4| / 0.6745 / sqrt(70)`` of ``d4[lo : lo + n]``.
 
@@ -191,12 +156,12 @@ def _mad_sigma(d4, lo, n, work, centred):
     if centred:
         for t in range(n):
             work[t] = d4[lo + t]
-        med = _median(work, 0, n)
+        med = median_of(work, 0, n)
     else:
         med = 0.0
     for t in range(n):
         work[t] = abs(d4[lo + t] - med)
-    return _median(work, 0, n) / _MAD
+    return median_of(work, 0, n) / _MAD
 
 
 @njit(cache=True)
@@ -249,7 +214,7 @@ def _noise_block(i, pi, iv, fv, buf):
     for t in range(k):
         work[t] = buf[i, os + t]
         big = max(big, buf[i, om + t])
-    fv[i, _Z_SIG] = _median(work, 0, k)
+    fv[i, _Z_SIG] = median_of(work, 0, k)
     fv[i, _Z_MAX] = big
     fv[i, _Z_BMAX] = 0.0
     iv[i, _Z_BLOCKS] = b
