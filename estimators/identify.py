@@ -239,25 +239,10 @@ def run_stage2(first: StageOne) -> Identification:
     times = det.times
     while rounds < MAX_ROUNDS:
         rounds += 1
-        inside = times[(times > t[0]) & (times < t[-1])]
-        prev = fit
-        try:
-            fit = fit_segments(
-                seg,
-                t,
-                y,
-                u,
-                inside,
-                theta0,
-                free_times=free,
-                time_window=0.25 * filt.support,
-                spread=SPREAD if rounds == 1 else (1.0,),
-                fix_theta=sorted(held),
-            )
-        except RefineError:
-            break
-        if _worse(fit, prev, len(t)):  # the redetected instants made it worse: keep the last
-            fit = prev
+        _, fit, kept = _fit_round(
+            seg, t, y, u, times, theta0, sorted(held), fit, rounds == 1, free, 0.25 * filt.support
+        )
+        if kept:  # the fit failed, or the redetected instants made it worse
             break
         theta0 = [fit.theta[k] for k in seg.theta]
         new = detect_switches(
@@ -328,24 +313,10 @@ def _identify_events(seg, t, y, y_det, u, coefs, det, sigma, dwell, threshold, n
     fit, rounds = None, 0
     while rounds < MAX_ROUNDS + 2:
         rounds += 1
-        inside = times[(times > t[0]) & (times < t[-1])]
-        prev = fit
-        try:
-            fit = fit_segments(
-                seg,
-                t,
-                y,
-                u,
-                inside,
-                theta0,
-                free_times=False,
-                spread=SPREAD if rounds == 1 else (1.0,),
-                fix_theta=fixed,
-            )
-        except RefineError:
-            break
-        if _worse(fit, prev, len(t)):  # the new instants made the fit worse: keep the last
-            fit, times = prev, prev.switch_times
+        inside, fit, kept = _fit_round(seg, t, y, u, times, theta0, fixed, fit, rounds == 1, False)
+        if kept == "worse":  # the new instants made the fit worse: back to the last ones
+            times = fit.switch_times
+        if kept:
             break
         theta0 = [fit.theta[k] for k in seg.theta]
         new = _newton_events(kind, seg, t, u, fit, inside, 0.25 * half)
@@ -362,25 +333,13 @@ def _identify_events(seg, t, y, y_det, u, coefs, det, sigma, dwell, threshold, n
         if moved < 1e-3 * dt and not extra:
             break
     if fit is not None and len(times):
-        inside = times[(times > t[0]) & (times < t[-1])]
-        try:
-            polished = fit_segments(
-                seg,
-                t,
-                y,
-                u,
-                inside,
-                theta0,
-                free_times=True,
-                time_window=POLISH_WINDOW * half,
-                spread=(1.0,),
-                fix_theta=fixed,
-            )
-            chance = len(inside) + POLISH_SIGNIFICANCE * math.sqrt(2.0 * len(inside))
-            if fit.rss - polished.rss > chance * fit.noise_std**2:
-                fit, times = polished, polished.switch_times
-        except RefineError:
-            pass
+        # One start, and no previous fit to be worse than: judged by chance below.
+        inside, polished, _ = _fit_round(
+            seg, t, y, u, times, theta0, fixed, None, False, True, POLISH_WINDOW * half
+        )
+        chance = len(inside) + POLISH_SIGNIFICANCE * math.sqrt(2.0 * len(inside))
+        if polished is not None and fit.rss - polished.rss > chance * fit.noise_std**2:
+            fit, times = polished, polished.switch_times
     det = Detection(
         times,
         np.full(len(times), np.nan),
@@ -390,6 +349,39 @@ def _identify_events(seg, t, y, y_det, u, coefs, det, sigma, dwell, threshold, n
         det.score,
     )
     return _result(name, coefs, fit, times, sigma, det, rounds)
+
+
+def _fit_round(seg, t, y, u, times, theta0, fixed, prev, first, free_times, time_window=None):
+    """One round's output-error fit at the instants ``times`` that lie inside the record.
+
+    The ``first`` round tries the starts :data:`SPREAD`, later ones start from the
+    previous round's estimate alone. Other arguments as :func:`~.refine.fit_segments`
+    (``fixed``: its ``fix_theta``).
+
+    Returns:
+        ``(inside, fit, kept)``: the instants fitted at, the fit and ``""``; or, where the
+        fit fails (``"failed"``) or is :func:`_worse` than ``prev`` (``"worse"``), ``prev``
+        kept instead.
+    """
+    inside = times[(times > t[0]) & (times < t[-1])]
+    try:
+        fit = fit_segments(
+            seg,
+            t,
+            y,
+            u,
+            inside,
+            theta0,
+            free_times=free_times,
+            time_window=time_window,
+            spread=SPREAD if first else (1.0,),
+            fix_theta=fixed,
+        )
+    except RefineError:
+        return inside, prev, "failed"
+    if _worse(fit, prev, len(t)):
+        return inside, prev, "worse"
+    return inside, fit, ""
 
 
 def _worse(fit: SegmentFit, prev: SegmentFit | None, n: int) -> bool:

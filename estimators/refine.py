@@ -371,43 +371,20 @@ def fit_segments(
     y_init = y if ok.all() else np.interp(np.arange(len(y)), np.flatnonzero(ok), y[ok])
     x0, eta = _initial_nuisance(model, theta0, y_init, u, taus, signs, dt)
     nth, ns, n_k = len(theta0), model.n_state, len(taus)
+
+    def attempt(theta, x0, eta, taus_start, nfev):
+        return _fit_once(
+            model, theta, x0, eta, taus_start, signs, y, u, dt, free_times, fixed, nfev, time_window
+        )
+
     # Every start gets a few iterations; the one with the smallest residual is then
     # fitted to convergence (and kept only if it did not get worse).
     for c in starts:
-        fit = _fit_once(
-            model,
-            theta0 * c,
-            x0,
-            eta,
-            taus,
-            signs,
-            y,
-            u,
-            dt,
-            free_times,
-            fixed,
-            max_nfev=PROBE_ITERATIONS if len(starts) > 1 else max_nfev,
-            window=time_window,
-        )
+        fit = attempt(theta0 * c, x0, eta, taus, PROBE_ITERATIONS if len(starts) > 1 else max_nfev)
         if best is None or fit[1] < best[1]:
             best = fit
     if len(starts) > 1:
-        p = best[0]
-        fit = _fit_once(
-            model,
-            p[:nth],
-            p[nth : nth + ns],
-            p[nth + ns : nth + ns + n_k],
-            p[nth + ns + n_k :] if free_times else taus,
-            signs,
-            y,
-            u,
-            dt,
-            free_times,
-            fixed,
-            max_nfev=max_nfev,
-            window=time_window,
-        )
+        fit = attempt(*_split(best[0], nth, ns, n_k, free_times, taus), max_nfev)
         if fit[1] <= best[1]:
             best = fit
     p, rss, J, free = best
@@ -484,15 +461,7 @@ def crlb(
     return {name: float(math.sqrt(cov[i, i])) for i, name in enumerate(model.theta)}
 
 
-def switch_time_crlb(
-    model: SegmentModel,
-    t: np.ndarray,
-    y_clean: np.ndarray,
-    u: np.ndarray | None,
-    switch_times: Sequence[float],
-    theta: Sequence[float] | dict,
-    noise_std: float,
-) -> np.ndarray:
+def switch_time_crlb(model, t, y_clean, u, switch_times, theta, noise_std) -> np.ndarray:
     """Cramér-Rao bound on the std of each switch instant [s], the instants unknown.
 
     The same Fisher information as :func:`crlb` with ``free_times=True`` (the unknowns,

@@ -375,6 +375,17 @@ def _run(model, theta, x0, eta, taus, signs, dt, u, n, t_start, jac):
     )
 
 
+def _segment_maps(model, n_k, n, run, time_columns):
+    """Each segment's first sample (and ``n``) and coefficient map, from a jac :func:`_run`.
+
+    Returns:
+        ``bounds`` (int64, ``n_applied + 2`` values) and the :func:`coefficient_maps`.
+    """
+    _, _, n_applied, index, phi, w, z, _, _ = run
+    bounds = np.concatenate([[0], index[:n_applied], [n]]).astype(np.int64)
+    return bounds, coefficient_maps(model, n_k, phi, w, z, n_applied, time_columns)
+
+
 def coefficient_maps(
     model: SegmentModel,
     n_k: int,
@@ -466,15 +477,13 @@ def simulate(
     Returns:
         The trajectory.
     """
-    out, basis, n_applied, index, phi, w, z, after, final = _run(
-        model, theta, x0, eta, taus, signs, dt, u, n, t_start, jac
-    )
+    run = _run(model, theta, x0, eta, taus, signs, dt, u, n, t_start, jac)
+    out, basis, n_applied, _, _, _, _, after, final = run
     after_switch = [tuple(float(x) for x in row) for row in after[:n_applied]]
     state = tuple(float(x) for x in final)
     if not jac:
         return Trajectory(out, None, state, after_switch)
-    maps = coefficient_maps(model, len(eta), phi, w, z, n_applied, time_columns)
-    bounds = [0, *index[:n_applied].tolist(), n]
+    bounds, maps = _segment_maps(model, len(eta), n, run, time_columns)
     J = np.empty((n, maps[0].shape[1]))
     for kk, M in enumerate(maps):
         J[bounds[kk] : bounds[kk + 1]] = basis[bounds[kk] : bounds[kk + 1]] @ M
@@ -504,19 +513,7 @@ class Reduced:
 RANK_TOLERANCE = 1e-15
 
 
-def reduced(
-    model: SegmentModel,
-    theta: Sequence[float],
-    x0: Sequence[float],
-    eta: Sequence[float],
-    taus: Sequence[float],
-    signs: Sequence[float],
-    dt: float,
-    u: np.ndarray,
-    y_obs: np.ndarray,
-    *,
-    time_columns: bool = False,
-) -> Reduced:
+def reduced(model, theta, x0, eta, taus, signs, dt, u, y_obs, *, time_columns=False) -> Reduced:
     r"""The residual ``r = y_model - y_obs`` and Jacobian ``J`` of the fit, reduced.
 
     On segment ``k`` the Jacobian is ``B_k M_k`` (module doc). With ``Q_k`` an orthonormal
@@ -537,12 +534,10 @@ def reduced(
     """
     y_obs = _f64(y_obs)
     n = len(y_obs)
-    out, basis, n_applied, index, phi, w, z, _, _ = _run(
-        model, theta, x0, eta, taus, signs, dt, u, n, 0.0, True
-    )
-    bounds = np.concatenate([[0], index[:n_applied], [n]]).astype(np.int64)
+    run = _run(model, theta, x0, eta, taus, signs, dt, u, n, 0.0, True)
+    out, basis = run[0], run[1]
+    bounds, maps = _segment_maps(model, len(eta), n, run, time_columns)
     G, b, rr = segment_grams(basis, out, y_obs, bounds)
-    maps = coefficient_maps(model, len(eta), phi, w, z, n_applied, time_columns)
     nb = model.n_basis
     res = np.zeros(nb * (len(eta) + 1) + 1)  # (rows of switches past the end stay 0)
     jac = np.zeros((len(res), maps[0].shape[1]))
