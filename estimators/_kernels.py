@@ -371,11 +371,15 @@ def minors_solve(Gu, monos, lin_index, n_eq, theta, se):
     scale = 0.0
     for v in Gu:
         scale = max(scale, abs(v))
-    theta[:] = math.nan
-    se[:] = math.inf
+    for p in range(P):
+        theta[p] = math.nan
+        se[p] = math.inf
     if not (math.isfinite(scale) and scale > 0):
         return
-    g = G / scale
+    g = np.empty((M, M))  # (loops: numba's array expressions compile slowly)
+    for r in range(M):
+        for c in range(M):
+            g[r, c] = G[r, c] / scale
     A = np.empty((M - 1, M - 1))
     b = np.empty(M - 1)
     for r in range(1, M):
@@ -405,7 +409,8 @@ def minors_solve(Gu, monos, lin_index, n_eq, theta, se):
             break
         for a in range(P):
             th[a] -= step[a]
-    theta[:] = th
+    for p in range(P):
+        theta[p] = th[p]
     _phi_jac(th, monos, phi[:, 0], jac)
     _at_b(G, phi, gphi)
     f = 0.0
@@ -423,13 +428,16 @@ def _diag_inverse(normal, var, se):
     P = normal.shape[0]
     e = np.empty(P)
     col = np.empty(P)
+    A = np.empty((P, P))
     for a in range(P):
-        A = normal.copy()
-        for c in range(P):
-            e[c] = 0.0
+        for r in range(P):
+            e[r] = 0.0
+            for c in range(P):
+                A[r, c] = normal[r, c]
         e[a] = 1.0
         if not solve_small(A, e, col):
-            se[:] = math.inf
+            for c in range(P):
+                se[c] = math.inf
             return
         se[a] = math.sqrt(max(col[a] * var, 0.0))
 
@@ -917,20 +925,27 @@ def _gate_solve(acc, n_acc, n_groups, E, th, ss):
         return
     A = np.empty((n_groups, n_groups))
     _expand(acc, n_groups, A)
-    A11 = A[1:, 1:].copy()
-    b = -A[1:, 0].copy()
+    A11 = np.empty((P, P))
+    A11c = np.empty((P, P))
+    b = np.empty(P)
+    for p in range(P):
+        b[p] = -A[p + 1, 0]
+        for r in range(P):
+            A11[p, r] = A[p + 1, r + 1]
+            A11c[p, r] = A[p + 1, r + 1]
     x = np.empty(P)
     if not solve_small(A11, b, x):
-        th[:] = math.nan
-        ss[:] = math.inf
+        for p in range(P):
+            th[p] = math.nan
+            ss[p] = math.inf
         return
-    th[:] = x
     rss = A[0, 0]
     for p in range(P):
+        th[p] = x[p]
         rss += 2.0 * x[p] * A[0, p + 1]
         for r in range(P):
             rss += x[p] * A[p + 1, r + 1] * x[r]
-    _diag_inverse(A[1:, 1:].copy(), max(rss, 0.0) / n_eq, ss)
+    _diag_inverse(A11c, max(rss, 0.0) / n_eq, ss)
 
 
 # ------------------------------------------------------------------ drivers
