@@ -281,18 +281,18 @@ class EstimatorWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
                 nan, dict.fromkeys(names, math.inf), False, math.nan, math.nan, 0, 0, (), (), since
             )
         else:
-            e = out.estimate
+            e = out.estimate  # its dicts are made afresh at each sample: no copies
             est = EstimateInfo(
-                dict(e.params),
-                dict(e.rel_stderr),
+                e.params,
+                e.rel_stderr,
                 out.identifiable,
-                float(e.gamma),
-                float(e.zeta),
-                int(e.n_samples),
-                int(e.n_missing),
+                e.gamma,
+                e.zeta,
+                e.n_samples,
+                e.n_missing,
                 out.switch_times,
                 out.new_switches,
-                float(since),
+                since,
             )
         self._estimate = est
         if self._hold and out is not None and not est.identifiable:

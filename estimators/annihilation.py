@@ -53,6 +53,7 @@ import dataclasses
 import itertools
 import math
 from collections.abc import Mapping
+from typing import NamedTuple
 
 import numpy as np
 
@@ -98,9 +99,8 @@ class EstimatorConfig:
         return tuple((e, tau) for e in sorted(self.extra) for tau in self.row_delays)
 
 
-@dataclasses.dataclass(frozen=True)
-class Estimate:
-    """The running estimate after some samples.
+class Estimate(NamedTuple):
+    """The running estimate after some samples (a named tuple: made at every sample).
 
     Attributes:
         params: Estimated unknowns ``{name: value}`` (NaN before any information).
@@ -739,16 +739,17 @@ class AnnihilationEstimator:
         return {name: values[..., p] for p, name in enumerate(self.param_names)}
 
     def _estimate(self, i: int = 0) -> Estimate:
-        v, r = self.values[i], self.rel[i]
+        names = self.param_names
+        v, r = self.values[i].tolist(), self.rel[i].tolist()
         return Estimate(
-            {name: float(v[p]) for p, name in enumerate(self.param_names)},
-            bool(self.ident[i]),
-            {name: float(r[p]) for p, name in enumerate(self.param_names)},
-            float(self.gamma[i]),
-            float(self.zeta[i]),
-            int(self._n[i]),
-            int(self._n_missing[i]),
-            bool(self.gated[i]),
+            dict(zip(names, v, strict=True)),
+            self.ident.item(i) != 0,
+            dict(zip(names, r, strict=True)),
+            self.gamma.item(i),
+            self.zeta.item(i),
+            self._n.item(i),
+            self._n_missing.item(i),
+            self.gated.item(i) != 0,
         )
 
     def estimates(self) -> BatchEstimate:
@@ -775,10 +776,13 @@ class AnnihilationEstimator:
                 f"update() feeds a single stream; this estimator has {self.num}: "
                 "use update_streams()"
             )
-        expected = int(self._n[0]) * self.dt
-        if self._off_grid(float(t), expected):
-            raise self._grid_error(int(self._n[0]), t, expected)
-        self.step(float(y), 0.0 if u is None else float(u))
+        n = int(self._n[0])
+        expected = n * self.dt
+        if not abs(t - expected) <= 1e-6 * self.dt + 1e-9 * abs(expected):  # (NaN misses)
+            raise self._grid_error(n, t, expected)
+        self._y1[0] = y
+        self._u1[0] = 0.0 if u is None else u
+        K.core_step(self._y1, self._u1, self._all, *self._args)
         return self._estimate(0)
 
     def step(self, y: float, u: float = 0.0) -> None:
