@@ -142,11 +142,12 @@ def _check_mode(ctx: click.Context, speed: bool) -> None:
 
 def _speed(out: Path, seconds: float, num_envs: int) -> None:
     """``bench --speed``: print the speed table and write it to ``OUT/speed.md``."""
-    from .speed import speed_rows, speed_table
+    from .speed import page_header, speed_rows, speed_table
 
     start = time.perf_counter()
     text = speed_table(speed_rows(seconds, num_envs))
     out.mkdir(parents=True, exist_ok=True)
-    (out / "speed.md").write_text(text + "\n")
+    command = f"impulsive-gym bench --speed --seconds {seconds:g} --num-envs {num_envs}"
+    (out / "speed.md").write_text(page_header(command) + text + "\n")
     click.echo(text)
     click.echo(f"\nmeasured in {time.perf_counter() - start:.0f} s; wrote speed.md to {out}/")

@@ -314,6 +314,32 @@ def speed_rows(seconds: float = 1.0, num_envs: int = 256) -> list[dict[str, Any]
     return rows
 
 
+def page_header(command: str) -> str:
+    """The benchmark page's head: what was run, when, on which commit and machine."""
+    import datetime
+    import platform
+
+    try:
+        commit = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"],
+            capture_output=True,
+            text=True,
+            cwd=Path(__file__).resolve().parent,
+            check=True,
+        ).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        commit = "unknown (not a git checkout)"
+    date = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
+    machine = f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
+    return (
+        "# Speed (`impulsive-gym bench --speed`)\n\n"
+        f"- command: `{command}`\n- date: {date}\n- commit: {commit}\n"
+        f"- machine: {machine}\n\n"
+        "Rates measured in one run; compare the ratios (the references ran in the same "
+        "run). Costs: `us/sample` a sample of one stream, `s` wall time.\n\n"
+    )
+
+
 def speed_table(rows: list[dict[str, Any]]) -> str:
     """The rows as a markdown table."""
     lines = [

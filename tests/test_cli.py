@@ -185,7 +185,8 @@ def test_bench_speed_prints_every_rate_as_a_ratio(tmp_path, monkeypatch):
         "impulsive-gym estimate, first call (compiles)",
         "impulsive-gym estimate, second call (cache)",
     ]
-    assert (tmp_path / "speed.md").read_text().startswith("| measurement |")
+    page = (tmp_path / "speed.md").read_text()
+    assert page.startswith("# Speed") and "- commit: " in page and "| measurement |" in page
 
 
 def test_bench_speed_refuses_a_bad_value():
