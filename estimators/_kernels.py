@@ -320,14 +320,17 @@ def _expand(Gu, M, out):
 
 @njit(cache=True)
 def _phi_jac(th, monos, phi, jac):
-    """``phi(theta)`` (the monomials ``theta~_p theta~_q``, ``theta~ = (1, theta)``), ``J``."""
+    """``phi(theta)`` into ``phi[:, 0]`` (the monomials ``theta~_p theta~_q``), ``J``.
+
+    ``theta~ = (1, theta)``; ``jac[b, c] = d phi_b / d theta_c``.
+    """
     M = monos.shape[0] // 2
     P = th.shape[0]
     for b in range(M):
         p, q = monos[2 * b], monos[2 * b + 1]
         tp = 1.0 if p == 0 else th[p - 1]
         tq = 1.0 if q == 0 else th[q - 1]
-        phi[b] = tp * tq
+        phi[b, 0] = tp * tq
         for c in range(P):
             jac[b, c] = 0.0
         if p > 0:
@@ -399,19 +402,22 @@ def minors_solve(Gu, monos, lin_index, n_eq, theta, se):
     H = np.empty((P, P))
     grad = np.empty((P, 1))
     step = np.empty(P)
+    g1 = np.empty(P)
     for _ in range(8):
-        _phi_jac(th, monos, phi[:, 0], jac)
+        _phi_jac(th, monos, phi, jac)
         _at_b(g, phi, gphi)  # g is symmetric: g^T phi = g phi
         _at_b(g, jac, gj)
         _at_b(jac, gphi, grad)
         _at_b(jac, gj, H)
-        if not solve_small(H, grad[:, 0], step):
+        for a in range(P):
+            g1[a] = grad[a, 0]
+        if not solve_small(H, g1, step):
             break
         for a in range(P):
             th[a] -= step[a]
     for p in range(P):
         theta[p] = th[p]
-    _phi_jac(th, monos, phi[:, 0], jac)
+    _phi_jac(th, monos, phi, jac)
     _at_b(G, phi, gphi)
     f = 0.0
     for r in range(M):
@@ -696,13 +702,24 @@ def _process(ys, us, active, mode, every, diag, f_ring, b_ring, ia, fa, il, fl, 
         # the minors' estimate before this sample, for the gate's refresh
         refresh = gate_on and n % gate_S == 0
         if refresh:
-            _minors_theta(
-                fa[oG : oG + mG],
-                ia[o_monos : o_monos + s_monos],
-                ia[o_lin_index : o_lin_index + s_lin_index],
-                P,
-                fa[o_th_prev : o_th_prev + P],
-            )
+            # the minors' estimate before this sample (finite, else 0), the gate's test
+            if P == 1:
+                x = quartic_argmin(
+                    fa[oG], fa[oG + 1], fa[oG + 2], fa[oG + 3], fa[oG + 4], fa[oG + 5]
+                )
+                fa[o_th_prev] = x
+            else:
+                minors_solve(
+                    fa[oG : oG + mG],
+                    ia[o_monos : o_monos + s_monos],
+                    ia[o_lin_index : o_lin_index + s_lin_index],
+                    1.0,
+                    fa[o_th_prev : o_th_prev + P],
+                    fa[o_ss : o_ss + P],
+                )
+            for p in range(P):
+                if not math.isfinite(fa[o_th_prev + p]):
+                    fa[o_th_prev + p] = 0.0
         # 5. the minors and G (eq. 28, 41-42)
         for mi in range(s_minors // 4):
             r1, r2, c1, c2_ = (
@@ -891,20 +908,6 @@ def _process(ys, us, active, mode, every, diag, f_ring, b_ring, ia, fa, il, fl, 
                 zeta_out[kk] = fa[o_zeta + 0]
                 for e in range(s_q):
                     q_out[kk, e] = fa[o_q + e]
-
-
-@njit(cache=True)
-def _minors_theta(G, monos, lin_index, P, out):
-    """The minors' running estimate from ``G`` (finite, else 0), for the gate's test."""
-    if P == 1:
-        x = quartic_argmin(G[0], G[1], G[2], G[3], G[4], G[5])
-        out[0] = x if math.isfinite(x) else 0.0
-        return
-    th = np.empty(P)
-    ss = np.empty(P)
-    minors_solve(G, monos, lin_index, 1.0, th, ss)
-    for p in range(P):
-        out[p] = th[p] if math.isfinite(th[p]) else 0.0
 
 
 @njit(cache=True)
