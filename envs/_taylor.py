@@ -514,18 +514,9 @@ def pendulum_rows(y, y_dot, mode, friction, a0, c1, c2, u, t0, t1, active, event
     for i in range(y.shape[0]):
         if active[i]:
             y[i], y_dot[i], mode[i], friction[i], counts[i] = pendulum_period(
-                y[i],
-                y_dot[i],
-                mode[i],
-                friction[i],
-                a0[i],
-                c1[i],
-                c2[i],
-                u[i],
-                t0[i],
-                t1[i],
+                y[i], y_dot[i], mode[i], friction[i], a0[i], c1[i], c2[i], u[i], t0[i], t1[i],
                 events[i],
-            )
+            )  # fmt: skip
         else:
             counts[i] = 0
 
@@ -542,18 +533,9 @@ def block_rows(
     for i in range(theta.shape[0]):
         if active[i] and not tipped[i]:
             theta[i], theta_dot[i], tipped[i], counts[i] = block_period(
-                theta[i],
-                theta_dot[i],
-                alpha[i],
-                p[i],
-                r[i],
-                g[i],
-                rest_speed[i],
-                u[i],
-                t0[i],
-                t1[i],
-                events[i],
-            )
+                theta[i], theta_dot[i], alpha[i], p[i], r[i], g[i], rest_speed[i], u[i], t0[i],
+                t1[i], events[i],
+            )  # fmt: skip
         else:
             counts[i] = 0
 

@@ -56,11 +56,12 @@ CASES = [
     ("rocking-block", [4.0], [0.15, 0.0], [0.6, -0.5], [0.781, 1.983], [1, -1, 1]),
     ("friction-pendulum", [0.2], [0.5, 0.0, 0.01], [-0.02, 0.01], [4.99, 7.77], [1, 1, 1]),
 ]
-
-
-@pytest.mark.parametrize(
+segment_cases = pytest.mark.parametrize(
     ("name", "th", "x0", "eta", "taus", "signs"), CASES, ids=[c[0] for c in CASES]
 )
+
+
+@segment_cases
 def test_the_jacobian_is_the_derivative_of_the_sampled_output(name, th, x0, eta, taus, signs):
     model = segment_model(name)
     dt, n = 0.02, 400
@@ -91,9 +92,7 @@ def test_the_jacobian_is_the_derivative_of_the_sampled_output(name, th, x0, eta,
         assert np.max(np.abs(numeric - tr.jac[:, j])) <= 1e-5 * scale, (name, j)
 
 
-@pytest.mark.parametrize(
-    ("name", "th", "x0", "eta", "taus", "signs"), CASES, ids=[c[0] for c in CASES]
-)
+@segment_cases
 def test_the_reduced_fit_problem_is_the_full_one(name, th, x0, eta, taus, signs):
     # What least_squares sees (a few rows per segment) has the residual norm, the
     # normal equations and the Gauss-Newton model of the n-row problem.
