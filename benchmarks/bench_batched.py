@@ -5,7 +5,7 @@ For each preset and ``N`` streams: the noisy record of the env's plant (the same
 :meth:`BatchAnnihilationEstimator.update <impulsive_gym.estimators.batched.
 BatchAnnihilationEstimator.update>` in steady state (every stream past the rise), and
 with a tenth of the streams (at least one) restarted, in their rise, as in a vector env
-whose envs reset on their own (the full signal bank runs on those streams' slots).
+whose envs reset on their own (those streams filter the full signal set as well).
 Blocks of updates; the fastest block is the cost (the others carry the machine's
 noise). The single column is :meth:`AnnihilationEstimator.update` per sample, past the
 rise, on the same record.
@@ -97,7 +97,7 @@ def single_cost(label: str, blocks: int, size: int) -> float:
     """:meth:`AnnihilationEstimator.update` per sample [us], past the rise."""
     kw, _, dt, *_ = PRESETS[label]
     est = make_estimator(label.split(" ")[0], dt, **kw)
-    warm = est.core.n_switch + 1
+    warm = est.n_switch + 1
     y, u = streams(label, 1, warm + blocks * size)
     u_on = u[:, 0] if est.model.uses_input else [None] * len(y)
     for k in range(warm):
