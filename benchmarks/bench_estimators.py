@@ -130,7 +130,7 @@ def online_cost(
     for key in ((True, 1), (True, 10), (False, 1)):
         gate, mult = key
         est = make_estimator(model, dt, dwell=dwell * mult, switch_gate=gate)
-        warm = est.core.n_switch
+        warm = est.n_switch
         n_on = warm + blocks * 400
         y_on, u_on = np.resize(y, n_on), np.resize(u, n_on)
         uses_input = est.model.uses_input
