@@ -273,85 +273,93 @@ def quartic_argmin(g00, g01, g02, g11, g12, g22):
 
 
 @njit(cache=True)
-def solve_small(A, b, x):
+def solve_small(w, oa, ob, ox, k):
     """Solve ``A x = b`` (``k x k``, small) by Gaussian elimination with partial pivoting.
 
+    The small solvers work in one flat workspace ``w`` (no allocation a sample): ``A`` is
+    ``w[oa : oa + k k]`` row-major, ``b`` ``w[ob : ob + k]``, ``x`` goes to ``w[ox:]``.
     ``A`` and ``b`` are overwritten. Returns False (``x`` untouched) when ``A`` is
     singular (a zero or non-finite pivot).
     """
-    k = A.shape[0]
     for c in range(k):
         piv = c
-        big = abs(A[c, c])
+        big = abs(w[oa + c * k + c])
         for r in range(c + 1, k):
-            if abs(A[r, c]) > big:
-                big = abs(A[r, c])
+            if abs(w[oa + r * k + c]) > big:
+                big = abs(w[oa + r * k + c])
                 piv = r
         if not (big > 0 and math.isfinite(big)):
             return False
         if piv != c:
             for j in range(k):
-                A[c, j], A[piv, j] = A[piv, j], A[c, j]
-            b[c], b[piv] = b[piv], b[c]
+                w[oa + c * k + j], w[oa + piv * k + j] = w[oa + piv * k + j], w[oa + c * k + j]
+            w[ob + c], w[ob + piv] = w[ob + piv], w[ob + c]
         for r in range(c + 1, k):
-            f = A[r, c] / A[c, c]
+            f = w[oa + r * k + c] / w[oa + c * k + c]
             if f != 0.0:
                 for j in range(c, k):
-                    A[r, j] -= f * A[c, j]
-                b[r] -= f * b[c]
+                    w[oa + r * k + j] -= f * w[oa + c * k + j]
+                w[ob + r] -= f * w[ob + c]
     for c in range(k - 1, -1, -1):
-        s = b[c]
+        s = w[ob + c]
         for j in range(c + 1, k):
-            s -= A[c, j] * x[j]
-        x[c] = s / A[c, c]
+            s -= w[oa + c * k + j] * w[ox + j]
+        w[ox + c] = s / w[oa + c * k + c]
     return True
 
 
+def workspace_size(n_groups: int) -> int:
+    """Floats of the small solvers' workspace for ``P = n_groups - 1`` unknowns."""
+    P = n_groups - 1
+    M = n_groups * (n_groups + 1) // 2
+    return 3 * M * M + 2 * M * P + 5 * P * P + 4 * M + 8 * P + n_groups * n_groups + 8
+
+
 @njit(cache=True)
-def _expand(Gu, M, out):
-    """The symmetric ``(M, M)`` matrix of an upper triangle ``Gu`` (row by row)."""
+def _expand(Gu, M, w, og):
+    """The symmetric ``(M, M)`` matrix of an upper triangle ``Gu``, into ``w[og:]``."""
     a = 0
     for p in range(M):
         for q in range(p, M):
-            out[p, q] = Gu[a]
-            out[q, p] = Gu[a]
+            w[og + p * M + q] = Gu[a]
+            w[og + q * M + p] = Gu[a]
             a += 1
 
 
 @njit(cache=True)
-def _phi_jac(th, monos, phi, jac):
-    """``phi(theta)`` into ``phi[:, 0]`` (the monomials ``theta~_p theta~_q``), ``J``.
+def _phi_jac(w, oth, monos, P, ophi, ojac):
+    """``phi(theta)`` (the monomials ``theta~_p theta~_q``) and ``J``, ``theta`` at ``w[oth:]``.
 
-    ``theta~ = (1, theta)``; ``jac[b, c] = d phi_b / d theta_c``.
+    ``theta~ = (1, theta)``; ``phi`` to ``w[ophi:]``, ``J`` ``(M, P)`` to ``w[ojac:]``,
+    ``J[b, c] = d phi_b / d theta_c``.
     """
     M = monos.shape[0] // 2
-    P = th.shape[0]
     for b in range(M):
         p, q = monos[2 * b], monos[2 * b + 1]
-        tp = 1.0 if p == 0 else th[p - 1]
-        tq = 1.0 if q == 0 else th[q - 1]
-        phi[b, 0] = tp * tq
+        tp = 1.0 if p == 0 else w[oth + p - 1]
+        tq = 1.0 if q == 0 else w[oth + q - 1]
+        w[ophi + b] = tp * tq
         for c in range(P):
-            jac[b, c] = 0.0
+            w[ojac + b * P + c] = 0.0
         if p > 0:
-            jac[b, p - 1] += tq
+            w[ojac + b * P + p - 1] += tq
         if q > 0:
-            jac[b, q - 1] += tp
+            w[ojac + b * P + q - 1] += tp
 
 
 @njit(cache=True)
-def _at_b(A, B, out):
-    """``out = A^T B`` for ``A`` ``(M, P)``, ``B`` ``(M, Q)``."""
-    for a in range(A.shape[1]):
-        for c in range(B.shape[1]):
+def _at_b(w, oa, rows, ca, ob, cb, oo):
+    """``O = A^T B`` in the workspace: ``A`` ``(rows, ca)``, ``B`` ``(rows, cb)``, row-major."""
+    for a in range(ca):
+        for c in range(cb):
             s = 0.0
-            for r in range(A.shape[0]):
-                s += A[r, a] * B[r, c]
-            out[a, c] = s
+            for r in range(rows):
+                s += w[oa + r * ca + a] * w[ob + r * cb + c]
+            w[oo + a * cb + c] = s
 
 
 @njit(cache=True)
-def minors_solve(Gu, monos, lin_index, n_eq, theta, se):
+def minors_solve(Gu, monos, lin_index, n_eq, theta, se, w):
     """Minimise ``phi(theta)^T G phi(theta)`` over several unknowns (eq. 41-42).
 
     The linear least squares in the redundant vector of monomials (``phi_00 = 1``
@@ -366,11 +374,28 @@ def minors_solve(Gu, monos, lin_index, n_eq, theta, se):
         n_eq: Equations less unknowns.
         theta: ``(P,)`` out (NaN where ``G`` holds no information).
         se: ``(P,)`` out.
+        w: The workspace (:func:`workspace_size` floats).
     """
     M = monos.shape[0] // 2
     P = theta.shape[0]
-    G = np.empty((M, M))
-    _expand(Gu, M, G)
+    m1 = M - 1
+    # the workspace: G, g (M, M); A (M-1, M-1), b, x; theta; phi, g phi; J, g J (M, P);
+    # H, the normal matrix (P, P); the gradient, the step; the inverse's scratch
+    oG = 0
+    og = oG + M * M
+    oA = og + M * M
+    ob = oA + m1 * m1
+    ox = ob + m1
+    oth = ox + m1
+    ophi = oth + P
+    ogphi = ophi + M
+    ojac = ogphi + M
+    ogj = ojac + M * P
+    oH = ogj + M * P
+    ogr = oH + P * P
+    ost = ogr + P
+    otail = ost + P
+    _expand(Gu, M, w, oG)
     scale = 0.0
     for v in Gu:
         scale = max(scale, abs(v))
@@ -379,73 +404,56 @@ def minors_solve(Gu, monos, lin_index, n_eq, theta, se):
         se[p] = math.inf
     if not (math.isfinite(scale) and scale > 0):
         return
-    g = np.empty((M, M))  # (loops: numba's array expressions compile slowly)
-    for r in range(M):
-        for c in range(M):
-            g[r, c] = G[r, c] / scale
-    A = np.empty((M - 1, M - 1))
-    b = np.empty(M - 1)
+    for e in range(M * M):
+        w[og + e] = w[oG + e] / scale
     for r in range(1, M):
-        b[r - 1] = -g[r, 0]
+        w[ob + r - 1] = -w[og + r * M]
         for c in range(1, M):
-            A[r - 1, c - 1] = g[r, c]
-    x = np.empty(M - 1)
-    if not solve_small(A, b, x):
+            w[oA + (r - 1) * m1 + c - 1] = w[og + r * M + c]
+    if not solve_small(w, oA, ob, ox, m1):
         return
-    th = np.empty(P)
     for p in range(P):
-        th[p] = x[lin_index[p]]
-    phi = np.empty((M, 1))
-    jac = np.empty((M, P))
-    gphi = np.empty((M, 1))
-    gj = np.empty((M, P))
-    H = np.empty((P, P))
-    grad = np.empty((P, 1))
-    step = np.empty(P)
-    g1 = np.empty(P)
+        w[oth + p] = w[ox + lin_index[p]]
     for _ in range(8):
-        _phi_jac(th, monos, phi, jac)
-        _at_b(g, phi, gphi)  # g is symmetric: g^T phi = g phi
-        _at_b(g, jac, gj)
-        _at_b(jac, gphi, grad)
-        _at_b(jac, gj, H)
-        for a in range(P):
-            g1[a] = grad[a, 0]
-        if not solve_small(H, g1, step):
+        _phi_jac(w, oth, monos, P, ophi, ojac)
+        _at_b(w, og, M, M, ophi, 1, ogphi)  # g is symmetric: g^T phi = g phi
+        _at_b(w, og, M, M, ojac, P, ogj)
+        _at_b(w, ojac, M, P, ogphi, 1, ogr)
+        _at_b(w, ojac, M, P, ogj, P, oH)
+        if not solve_small(w, oH, ogr, ost, P):
             break
         for a in range(P):
-            th[a] -= step[a]
+            w[oth + a] -= w[ost + a]
     for p in range(P):
-        theta[p] = th[p]
-    _phi_jac(th, monos, phi, jac)
-    _at_b(G, phi, gphi)
+        theta[p] = w[oth + p]
+    _phi_jac(w, oth, monos, P, ophi, ojac)
+    _at_b(w, oG, M, M, ophi, 1, ogphi)
     f = 0.0
     for r in range(M):
-        f += phi[r, 0] * gphi[r, 0]
-    _at_b(G, jac, gj)
-    normal = np.empty((P, P))
-    _at_b(jac, gj, normal)
-    _diag_inverse(normal, f / n_eq, se)
+        f += w[ophi + r] * w[ogphi + r]
+    _at_b(w, oG, M, M, ojac, P, ogj)
+    _at_b(w, ojac, M, P, ogj, P, oH)  # the normal matrix J^T G J
+    _diag_inverse(w, oH, P, f / n_eq, se, otail)
 
 
 @njit(cache=True)
-def _diag_inverse(normal, var, se):
-    """``se_a = sqrt(max((normal^-1)_aa var, 0))``; inf everywhere if ``normal`` is singular."""
-    P = normal.shape[0]
-    e = np.empty(P)
-    col = np.empty(P)
-    A = np.empty((P, P))
+def _diag_inverse(w, on, P, var, se, ow):
+    """``se_a = sqrt(max((N^-1)_aa var, 0))``, ``N`` ``(P, P)`` at ``w[on:]``; inf if singular.
+
+    ``w[ow : ow + P P + 2 P]`` is scratch.
+    """
+    oA, oe, ocol = ow, ow + P * P, ow + P * P + P
     for a in range(P):
         for r in range(P):
-            e[r] = 0.0
+            w[oe + r] = 0.0
             for c in range(P):
-                A[r, c] = normal[r, c]
-        e[a] = 1.0
-        if not solve_small(A, e, col):
+                w[oA + r * P + c] = w[on + r * P + c]
+        w[oe + a] = 1.0
+        if not solve_small(w, oA, oe, ocol, P):
             for c in range(P):
                 se[c] = math.inf
             return
-        se[a] = math.sqrt(max(col[a] * var, 0.0))
+        se[a] = math.sqrt(max(w[ocol + a] * var, 0.0))
 
 
 # ------------------------------------------------------------------ the state arenas
@@ -466,6 +474,7 @@ FLOAT_ARRAYS = (
     "g_med", "g_sigma", "g_theta", "g_limit", "theta", "se", "value", "rel", "gamma",
     "zeta", "g_par", "alpha_tab", "omega", "power", "noise_gram", "fscalars", "w_q",
     "w_gv", "w_xb", "w_xf", "w_tv", "w_th", "w_ss", "w_v", "w_thp", "w_trig", "w_med",
+    "w_solve",
 )  # fmt: skip
 # the int scalars, in order
 INT_SCALARS = (
@@ -621,6 +630,8 @@ def _process(ys, us, active, mode, every, diag, f_ring, b_ring, ia, fa, il, fl, 
     o_th_prev = fl[33, 0]
     o_trig = fl[34, 0]
     o_w_med = fl[35, 0]
+    o_w_solve = fl[36, 0]
+    s_w_solve = fl[36, 1]
     xb = fa[o_xb : o_xb + s_xb]
     xf = fa[o_xf : o_xf + s_xf]
     d, n_switch, min_samples = ia[o_sc + 0], ia[o_sc + 1], ia[o_sc + 2]
@@ -716,6 +727,7 @@ def _process(ys, us, active, mode, every, diag, f_ring, b_ring, ia, fa, il, fl, 
                     1.0,
                     fa[o_th_prev : o_th_prev + P],
                     fa[o_ss : o_ss + P],
+                    fa[o_w_solve : o_w_solve + s_w_solve],
                 )
             for p in range(P):
                 if not math.isfinite(fa[o_th_prev + p]):
@@ -832,6 +844,7 @@ def _process(ys, us, active, mode, every, diag, f_ring, b_ring, ia, fa, il, fl, 
                     E,
                     fa[o_th : o_th + P],
                     fa[o_ss : o_ss + P],
+                    fa[o_w_solve : o_w_solve + s_w_solve],
                 )
             elif P == 1:
                 g0, g1, g2, g3, g4, g5 = (
@@ -862,6 +875,7 @@ def _process(ys, us, active, mode, every, diag, f_ring, b_ring, ia, fa, il, fl, 
                     float(n_eq),
                     fa[o_th : o_th + P],
                     fa[o_ss : o_ss + P],
+                    fa[o_w_solve : o_w_solve + s_w_solve],
                 )
             ok = n + 1 >= min_samples
             for p in range(P):
@@ -911,8 +925,11 @@ def _process(ys, us, active, mode, every, diag, f_ring, b_ring, ia, fa, il, fl, 
 
 
 @njit(cache=True)
-def _gate_solve(acc, n_acc, n_groups, E, th, ss):
-    """The least squares of the accepted windows: ``A_pq theta_q = -A_p0`` (``p, q >= 1``)."""
+def _gate_solve(acc, n_acc, n_groups, E, th, ss, w):
+    """The least squares of the accepted windows: ``A_pq theta_q = -A_p0`` (``p, q >= 1``).
+
+    ``w``: the small solvers' workspace (several unknowns).
+    """
     P = n_groups - 1
     n_eq = max(n_acc * E - P, 1)
     if P == 1:
@@ -926,29 +943,33 @@ def _gate_solve(acc, n_acc, n_groups, E, th, ss):
         th[0] = x
         ss[0] = math.sqrt(rss / n_eq / a11)
         return
-    A = np.empty((n_groups, n_groups))
-    _expand(acc, n_groups, A)
-    A11 = np.empty((P, P))
-    A11c = np.empty((P, P))
-    b = np.empty(P)
+    # the workspace: A (n_groups, n_groups); A_11 twice (solved, inverted); b; x; scratch
+    ng = n_groups
+    oA = 0
+    o11 = oA + ng * ng
+    o11c = o11 + P * P
+    ob = o11c + P * P
+    ox = ob + P
+    otail = ox + P
+    _expand(acc, ng, w, oA)
     for p in range(P):
-        b[p] = -A[p + 1, 0]
+        w[ob + p] = -w[oA + (p + 1) * ng]
         for r in range(P):
-            A11[p, r] = A[p + 1, r + 1]
-            A11c[p, r] = A[p + 1, r + 1]
-    x = np.empty(P)
-    if not solve_small(A11, b, x):
+            w[o11 + p * P + r] = w[oA + (p + 1) * ng + r + 1]
+            w[o11c + p * P + r] = w[oA + (p + 1) * ng + r + 1]
+    if not solve_small(w, o11, ob, ox, P):
         for p in range(P):
             th[p] = math.nan
             ss[p] = math.inf
         return
-    rss = A[0, 0]
+    rss = w[oA]
     for p in range(P):
-        th[p] = x[p]
-        rss += 2.0 * x[p] * A[0, p + 1]
+        x = w[ox + p]
+        th[p] = x
+        rss += 2.0 * x * w[oA + p + 1]
         for r in range(P):
-            rss += x[p] * A[p + 1, r + 1] * x[r]
-    _diag_inverse(A11c, max(rss, 0.0) / n_eq, ss)
+            rss += x * w[oA + (p + 1) * ng + r + 1] * w[ox + r]
+    _diag_inverse(w, o11c, P, max(rss, 0.0) / n_eq, ss, otail)
 
 
 # ------------------------------------------------------------------ drivers

@@ -556,7 +556,7 @@ class AnnihilationEstimator:
             "w_xb": np.zeros(len(d.basis)), "w_xf": np.zeros(len(d.signals)),
             "w_tv": np.zeros(n_taps), "w_th": np.zeros(P), "w_ss": np.zeros(P),
             "w_v": np.zeros(m), "w_thp": np.zeros(P), "w_trig": np.zeros(2 * len(omegas) + 1),
-            "w_med": np.zeros(K.NOISE_SUPPORTS),
+            "w_med": np.zeros(K.NOISE_SUPPORTS), "w_solve": np.zeros(K.workspace_size(ng)),
         }  # fmt: skip
         self._I, self._LI, self._iv = K.arena(ints, K.INT_ARRAYS, np.int64)
         self._F, self._LF, self._fv = K.arena(floats, K.FLOAT_ARRAYS, np.float64)
