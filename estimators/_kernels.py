@@ -363,7 +363,8 @@ def minors_solve(Gu, monos, lin_index, n_eq, theta, se, w):
     """Minimise ``phi(theta)^T G phi(theta)`` over several unknowns (eq. 41-42).
 
     The linear least squares in the redundant vector of monomials (``phi_00 = 1``
-    fixed), then 8 Gauss-Newton steps on the quartic (stopping at a singular step), on
+    fixed), then up to 8 Gauss-Newton steps on the quartic (stopping at a singular step
+    or at a step below rounding), on
     ``G`` scaled by its largest entry. Standard errors
     ``sqrt(diag((J^T G J)^-1) f / n_eq)`` (inf where the normal matrix is singular).
 
@@ -422,8 +423,12 @@ def minors_solve(Gu, monos, lin_index, n_eq, theta, se, w):
         _at_b(w, ojac, M, P, ogj, P, oH)
         if not solve_small(w, oH, ogr, ost, P):
             break
+        small = True
         for a in range(P):
             w[oth + a] -= w[ost + a]
+            small = small and abs(w[ost + a]) <= 1e-15 * max(1.0, abs(w[oth + a]))
+        if small:  # converged to rounding: further steps change nothing
+            break
     for p in range(P):
         theta[p] = w[oth + p]
     _phi_jac(w, oth, monos, P, ophi, ojac)
