@@ -1,8 +1,8 @@
 r"""Switch and event detection on ``N`` streams at once, in O(1) a sample over bounded rings.
 
-Three detectors, one set of compiled kernels (:func:`detect_run`, :func:`detect_start`,
-:func:`detect_finish`) over the state arrays of ``N`` independent streams, owned by
-:class:`StreamDetector`; the batch functions of this module run the same kernels over a
+Three detectors, one compiled entry point (:func:`detect_run`: samples, a matched filter's
+start, a record's end) over the state arrays of ``N`` independent streams, owned by
+:class:`StreamDetector`; the batch functions of this module run the same kernel over a
 whole record (one stream), so online == batch == vector by construction.
 
 **Matched filter** (thermostat, ball). With the coefficients known (the stage-1
@@ -78,7 +78,12 @@ cost (tested).
 The kernels take a few flat arrays (their layout: the ``_``-prefixed column and offset
 constants below) because a compiled call costs about 70 ns per argument, and the
 per-sample work is written inline in :func:`detect_run` because a call per sample would
-cost more than the work (numba's reference counting of the array arguments).
+cost more than the work (numba's reference counting of the array arguments;
+:func:`_residual_sample`, the same residual, serves the start's probe and
+:func:`residual`).
+The first call's compile time counts (a fresh install compiles every kernel): one entry
+point, each kernel with one signature (run-time offsets, never literal ``0``/``True``
+arguments, which numba would specialise on), no allocation or slice assignment inside.
 """
 
 from __future__ import annotations
@@ -125,12 +130,12 @@ _DT, _NOISE, _G_LEVEL, _E_LEVEL, _M_THR, _HALF_DT, _NPF = range(7)
 # itself (the model's tables).
 (
     _GATE, _GL, _G_EVERY, _G_FIRST, _KIND, _EL, _E_EVERY, _MF, _ML, _MW, _D, _LAG,
-    _N_TERMS, _N_CH, _N_STAGES,
+    _N_TERMS, _N_CH, _N_STAGES, _G_SLOPE, _E_SLOPE,
     _O_YR, _RY, _O_NZB, _B, _O_NZS, _K, _O_NZM, _O_CQ, _Q, _O_HY, _O_HU, _RH,
     _O_COEF, _O_GPAR, _O_RR, _RR, _O_ZR, _O_WR, _RZ, _O_V, _O_SEL,
     _O_GK, _O_EK, _O_H, _O_H2,
     _O_TLABEL, _O_TORDER, _O_GCODE, _NPI,
-) = range(44)  # fmt: skip
+) = range(46)  # fmt: skip
 
 
 # ----------------------------------------------------------------------- noise
@@ -146,31 +151,29 @@ def _d4(y0, y1, y2, y3, y4):
 
 
 @njit(cache=True)
-def _mad_sigma(d4, lo, n, work, centred):
-    """``median |d4 - median d4| / 0.6745 / sqrt(70)`` of ``d4[lo : lo + n]``.
+def _mad_sigma(a, lo, n, wlo, med):
+    """``median |d - med| / 0.6745 / sqrt(70)`` of the 4th differences ``d = a[lo : lo + n]``.
 
-    The noise std behind the fourth differences; not ``centred``: ``median |d4|`` (the
-    streams' blocks: one selection instead of two, the smooth signal's median 4th
-    difference being negligible); ``work`` (``n`` or more) is reordered.
+    The noise std behind them; ``a[wlo : wlo + n]`` is the scratch :func:`median_of`
+    reorders. (Every caller passes run-time offsets, so that this and ``median_of`` each
+    compile once: a literal ``0`` would be a second specialisation.)
     """
-    if centred:
-        for t in range(n):
-            work[t] = d4[lo + t]
-        med = median_of(work, 0, n)
-    else:
-        med = 0.0
     for t in range(n):
-        work[t] = abs(d4[lo + t] - med)
-    return median_of(work, 0, n) / _MAD
+        a[wlo + t] = abs(a[lo + t] - med)
+    return median_of(a, wlo, n) / _MAD
 
 
 @njit(cache=True)
-def noise_sigma(y):
-    """The noise std of the samples ``y`` (``(n,)``, ``n >= 5``) from their 4th differences."""
-    d4 = np.empty(y.shape[0] - 4)
-    for j in range(d4.shape[0]):
-        d4[j] = _d4(y[j], y[j + 1], y[j + 2], y[j + 3], y[j + 4])
-    return _mad_sigma(d4, 0, d4.shape[0], np.empty(d4.shape[0]), True)
+def noise_sigma(y, a):
+    """The noise std of the samples ``y`` (``(n,)``, ``n >= 5``) from their 4th differences.
+
+    ``a``: ``(3 (n - 4),)`` scratch: the differences at ``[m, 2 m)``, the selections'
+    copies at ``[2 m, 3 m)`` (``m = n - 4``).
+    """
+    m = y.shape[0] - 4
+    for j in range(m):
+        a[m + j] = a[2 * m + j] = _d4(y[j], y[j + 1], y[j + 2], y[j + 3], y[j + 4])
+    return _mad_sigma(a, m, m, 2 * m, median_of(a, 2 * m, m))
 
 
 def estimate_noise_std(y: np.ndarray) -> float:
@@ -178,7 +181,7 @@ def estimate_noise_std(y: np.ndarray) -> float:
     y = np.ascontiguousarray(y, dtype=np.float64).reshape(-1)
     if len(y) < 10:
         raise ValueError(f"need at least 10 samples to estimate the noise, got {len(y)}")
-    return float(noise_sigma(y))
+    return float(noise_sigma(y, np.empty(3 * (len(y) - 4))))
 
 
 @njit(cache=True)
@@ -195,43 +198,22 @@ def _noise_now(i, pi, iv, fv, buf):
     if fill < 6:
         return math.inf
     if fill >= 2 * iv[i, _Z_PFILL]:
-        fv[i, _Z_PSIG] = _mad_sigma(buf[i], pi[_O_NZB], fill, buf[i, pi[_O_SEL] :], False)
+        fv[i, _Z_PSIG] = _mad_sigma(buf[i], pi[_O_NZB], fill, pi[_O_SEL], 0.0)
         iv[i, _Z_PFILL] = fill
     return max(fv[i, _Z_PSIG], 1e-9 * fv[i, _Z_BMAX])
-
-
-@njit(cache=True)
-def _noise_block(i, pi, iv, fv, buf):
-    """Close stream ``i``'s full block of 4th differences: the window's new noise std."""
-    K, ob, os, om = pi[_K], pi[_O_NZB], pi[_O_NZS], pi[_O_NZM]
-    b = iv[i, _Z_BLOCKS]
-    work = buf[i, pi[_O_SEL] :]
-    buf[i, os + b % K] = _mad_sigma(buf[i], ob, pi[_B], work, False)
-    buf[i, om + b % K] = fv[i, _Z_BMAX]
-    b += 1
-    k = min(b, K)
-    big = 0.0
-    for t in range(k):
-        work[t] = buf[i, os + t]
-        big = max(big, buf[i, om + t])
-    fv[i, _Z_SIG] = median_of(work, 0, k)
-    fv[i, _Z_MAX] = big
-    fv[i, _Z_BMAX] = 0.0
-    iv[i, _Z_BLOCKS] = b
-    iv[i, _Z_FILL] = 0
 
 
 # ----------------------------------------------------------------------- local fits
 
 
 @njit(cache=True)
-def _fits(i, c_lo, c_hi, L, slope, pi, kv, ok, buf):
+def _fits(i, c_lo, c_hi, L, slope, ok, pi, kv, buf):
     """The local fits ``v_c`` for ``c_lo <= c <= c_hi`` into the scratch at ``_O_V``.
 
-    ``v_c = sum_m k_m y_{c + m}``, ``m = -L .. L``: the mean (``k_m = kv[ok]``) or the
-    slope of a least-squares line (``k_m = m kv[ok + L + 1]``) of the window; ``y`` from
-    the mirrored ring. The window's sums ``S0 = sum y``, ``S1 = sum m y`` are computed
-    at ``c_lo`` and then moved one sample at a time,
+    ``v_c = sum_m k_m y_{c + m}``, ``m = -L .. L``: the mean (``slope`` 0, ``k_m =
+    kv[ok]``) or the slope of a least-squares line (``slope`` 1, ``k_m = m kv[ok + L +
+    1]``) of the window; ``y`` from the mirrored ring. The window's sums ``S0 = sum y``,
+    ``S1 = sum m y`` are computed at ``c_lo`` and then moved one sample at a time,
     ``S1 <- S1 - S0 + (L + 1) y_{c - L} + L y_{c + L + 1}``, ``S0 <- S0 - y_{c - L} +
     y_{c + L + 1}`` (O(1) a centre; a block is a few of them, so rounding cannot build
     up).
@@ -281,19 +263,20 @@ def _events(i, c_hi, sigma, pf, pi, kv, iv, fv, buf, out):
     c_lo = max(iv[i, _E_NEXT], eL)
     if c_hi < c_lo:
         return
-    _fits(i, c_lo, c_hi, eL, pi[_KIND] == 2, pi, kv, pi[_O_EK], buf)
+    _fits(i, c_lo, c_hi, eL, pi[_E_SLOPE], pi[_O_EK], pi, kv, buf)
     level = pf[_E_LEVEL] * sigma
-    last, prev_s, prev_v = iv[i, _E_LAST], iv[i, _E_PREVS], fv[i, _E_PREVV]
-    head, size, length = iv[i, _Q_HEAD], iv[i, _Q_SIZE], iv[i, _Q_LEN]
+    row, irow = buf[i], iv[i]
+    last, prev_s, prev_v = irow[_E_LAST], irow[_E_PREVS], fv[i, _E_PREVV]
+    head, size, length = irow[_Q_HEAD], irow[_Q_SIZE], irow[_Q_LEN]
     for c in range(c_lo, c_hi + 1):
-        v = buf[i, ov + c - c_lo]
+        v = row[ov + c - c_lo]
         s = 1 if v > 0 else (-1 if v < 0 else 0)
         if last != 0 and s != prev_s:  # a crossing between c - 1 and c
             frac = prev_v / (prev_v - v) if prev_v != v else 0.5
             if size == Q:  # full: drop the oldest (the middle is then approximate)
                 head = (head + 1) % Q
                 size -= 1
-            buf[i, oq + (head + size) % Q] = (c - 1 + frac) * dt
+            row[oq + (head + size) % Q] = (c - 1 + frac) * dt
             size += 1
             length += 1
             if length % 2 == 0 and size > 1:  # the middle moves on every second one
@@ -302,59 +285,45 @@ def _events(i, c_hi, sigma, pf, pi, kv, iv, fv, buf, out):
         state = 1 if v > level else (-1 if v < -level else 0)
         if state != 0:
             if last != 0 and state != last:
-                _emit(i, buf[i, oq + head], 0.0, abs(v) / level, iv, out)
+                _emit(i, row[oq + head], 0.0, abs(v) / level, iv, out)
             last = state
             head = size = length = 0
         prev_v, prev_s = v, s
-    iv[i, _E_LAST], iv[i, _E_PREVS], fv[i, _E_PREVV] = last, prev_s, prev_v
-    iv[i, _Q_HEAD], iv[i, _Q_SIZE], iv[i, _Q_LEN] = head, size, length
-    iv[i, _E_NEXT] = c_hi + 1
-
-
-@njit(cache=True)
-def _gate_block(i, n, pf, pi, kv, iv, fv, buf):
-    """The motion gate's block at sample count ``n``: new slopes, and the check if due."""
-    gL, ov = pi[_GL], pi[_O_V]
-    c_lo = max(iv[i, _G_NEXT], gL)
-    _fits(i, c_lo, n - 1 - gL, gL, True, pi, kv, pi[_O_GK], buf)
-    vmax = fv[i, _G_VMAX]
-    for c in range(c_lo, n - gL):
-        vmax = max(vmax, abs(buf[i, ov + c - c_lo]))
-    iv[i, _G_NEXT] = n - gL
-    if n >= pi[_G_FIRST]:
-        if vmax > pf[_G_LEVEL] * _noise_now(i, pi, iv, fv, buf):
-            iv[i, _G_OPEN] = 1
-        vmax = 0.0
-    fv[i, _G_VMAX] = vmax
+    irow[_E_LAST], irow[_E_PREVS], fv[i, _E_PREVV] = last, prev_s, prev_v
+    irow[_Q_HEAD], irow[_Q_SIZE], irow[_Q_LEN] = head, size, length
+    irow[_E_NEXT] = c_hi + 1
 
 
 # ----------------------------------------------------------------------- matched filter
 
 
 @njit(cache=True)
-def _residual_sample(ring, m, y, u, gcode, gpar, coef, t_label, t_order, d, half_dt, lag, x):
+def _residual_sample(ring, m, y, u, pf, pi, row, x):
     """The filtered residual ``sum_l c_l (s^{n_l} h) * g_l(u, y)`` at sample ``m`` (eq. 14).
 
-    Advances the bank ``ring`` (one channel per label; ``x`` scratch) by ``(y, u)``.
+    Advances the bank ``ring`` (one channel per label; ``x`` scratch) by ``(y, u)``; the
+    model's tables from ``pi``, its coefficients and ``g`` parameters from the stream's
+    ``row`` of ``buf``.
     """
-    for c in range(gcode.shape[0]):
-        x[c] = g_value(gcode[c], u, y, gpar[2 * c], gpar[2 * c + 1])
-    bank_advance(ring, m, x, d, half_dt)
+    og, oc, ot, oo, ogc = pi[_O_GPAR], pi[_O_COEF], pi[_O_TLABEL], pi[_O_TORDER], pi[_O_GCODE]
+    d, lag = pi[_D], pi[_LAG]
+    for c in range(pi[_N_CH]):
+        x[c] = g_value(pi[ogc + c], u, y, row[og + 2 * c], row[og + 2 * c + 1])
+    bank_advance(ring, m, x, d, pf[_HALF_DT])
     r = 0.0
-    for t in range(t_label.shape[0]):
-        r += coef[t] * bank_tap(ring, m, t_order[t], lag, t_label[t], d)
+    for t in range(pi[_N_TERMS]):
+        r += row[oc + t] * bank_tap(ring, m, pi[oo + t], lag, pi[ot + t], d)
     return r
 
 
 @njit(cache=True)
-def residual_run(y, u, gcode, gpar, coef, t_label, t_order, d, half_dt, lag, ring, out):
-    """The residual of :func:`_residual_sample` at every sample of a record (``out``)."""
-    ring[:] = 0.0
-    x = np.empty(gcode.shape[0])
+def residual_run(y, u, pf, pi, row, ring, x, out):
+    """The residual of :func:`_residual_sample` at every sample of a record (``out``).
+
+    ``ring`` starts at zero.
+    """
     for m in range(y.shape[0]):
-        out[m] = _residual_sample(
-            ring, m, y[m], u[m], gcode, gpar, coef, t_label, t_order, d, half_dt, lag, x
-        )
+        out[m] = _residual_sample(ring, m, y[m], u[m], pf, pi, row, x)
 
 
 @njit(cache=True)
@@ -405,7 +374,8 @@ def _peaks(i, j_lo, j_hi, last, pf, pi, iv, buf, out):
     """Positions ``j_lo .. j_hi`` (local): local maxima of ``|z|`` above the threshold.
 
     A candidate must be the first maximum of ``|z|`` within ``+-w`` (clipped to
-    ``[0, last]``); its instant is refined by a parabola through its neighbours.
+    ``[0, last]``, ``last`` the last position scored); its instant is refined by a
+    parabola through its neighbours.
     """
     dt, mw, thr = pf[_DT], pi[_MW], pf[_M_THR]
     oz, ow, Rz = pi[_O_ZR], pi[_O_WR], pi[_RZ]
@@ -435,34 +405,31 @@ def _peaks(i, j_lo, j_hi, last, pf, pi, iv, buf, out):
         _emit(i, (base + j + delta) * dt, buf[i, ow + j % Rz], a, iv, out)
 
 
-@njit(cache=True)
-def _mf_block(i, m, pf, pi, kv, iv, fv, buf, out, zall):
-    """The matched filter's block due at local sample count ``m``: scores, then peaks."""
-    mL, mw = pi[_ML], pi[_MW]
-    nxt = iv[i, _M_NEXT]
-    _scores(i, iv[i, _M_SCORED], m - 1 - mL, m, pi, kv, iv, fv, buf, zall)
-    _peaks(i, nxt, nxt + mw - 1, _INF, pf, pi, iv, buf, out)
-    iv[i, _M_NEXT] = nxt + mw
-
-
-# ----------------------------------------------------------------------- drivers
+# ----------------------------------------------------------------------- driver
 
 
 @njit(cache=True)
-def detect_run(y, u, count, replay, pf, pi, kv, iv, fv, buf, hist, bank, xs, out, zall):
-    """Samples ``y[i, :count[i]]``, ``u[i, :count[i]]`` of every stream ``i``, in order.
+def detect_run(task, y, u, count, pf, pi, kv, iv, fv, buf, hist, bank, xs, out, zall):
+    """The one entry point of the detectors: samples, a matched filter's start, an end.
+
+    ``task``: -1: the samples ``y[i, :count[i]]``, ``u[i, :count[i]]`` of every stream
+    ``i``, in order; ``i >= 0``: start stream ``i``'s matched filter (its coefficients,
+    ``g`` parameters and noise std, < 0 for its own estimate, written into its state,
+    its bank zeroed) and replay the history it holds; ``-2 - i``: decide stream ``i``'s
+    positions left at the end of its record (events: the centres whose window is
+    complete; matched filter: every position, the templates truncated at the record's
+    end). One entry point compiles once (a first call compiles every kernel anew).
 
     The per-sample work is written here, inline (a call per sample would cost more than
-    the work); the blocks' decisions are calls. The instants each stream decides (with
-    their weights and scores) go to ``out[i, :, :iv[i, _OUT_N]]`` (cleared first);
-    ``iv[i, _DUE]`` says when its next output may change.
+    the work); the blocks' decisions are calls. The instants each stream
+    decides (with their weights and scores) go to ``out[i, :, :iv[i, _OUT_N]]``
+    (cleared first); ``iv[i, _DUE]`` says when its next output may change.
 
     Args:
-        y: ``(N, M)`` outputs.
-        u: ``(N, M)`` inputs.
+        task: What to do (above).
+        y: ``(N, M)`` outputs (unused unless ``task`` is -1).
+        u: ``(N, M)`` inputs (as ``y``).
         count: ``(N,)`` the samples of each stream (0 for a stream that skips).
-        replay: A stream whose matched filter replays its history instead (``y``,
-            ``u``, ``count`` unused), or -1.
         pf: Float parameters.
         pi: Integer parameters and the model's tables (:class:`StreamDetector`).
         kv: The fits' and the matched filter's weights.
@@ -479,17 +446,73 @@ def detect_run(y, u, count, replay, pf, pi, kv, iv, fv, buf, hist, bank, xs, out
         The largest number of instants a stream decided.
     """
     o, R = pi[_O_YR], pi[_RY]
-    ob, B = pi[_O_NZB], pi[_B]
+    ob, B, K, nzs, nzm, sel = pi[_O_NZB], pi[_B], pi[_K], pi[_O_NZS], pi[_O_NZM], pi[_O_SEL]
+    gL, ov = pi[_GL], pi[_O_V]
     gate_on, g_every, kind, eL, e_every = (
         pi[_GATE], pi[_G_EVERY], pi[_KIND], pi[_EL], pi[_E_EVERY])  # fmt: skip
     mf_on, mL, mw, Rh, ohy, ohu = pi[_MF], pi[_ML], pi[_MW], pi[_RH], pi[_O_HY], pi[_O_HU]
+    orr, Rr = pi[_O_RR], pi[_RR]
     d, lag, n_terms, n_ch = pi[_D], pi[_LAG], pi[_N_TERMS], pi[_N_CH]
-    oc, og, orr, Rr = pi[_O_COEF], pi[_O_GPAR], pi[_O_RR], pi[_RR]
-    ot, oo, ogc = pi[_O_TLABEL], pi[_O_TORDER], pi[_O_GCODE]
-    half_dt, noise_fixed = pf[_HALF_DT], pf[_NOISE]
+    oc, og, ot, oo, ogc = pi[_O_COEF], pi[_O_GPAR], pi[_O_TLABEL], pi[_O_TORDER], pi[_O_GCODE]
+    half_dt = pf[_HALF_DT]
+    noise_fixed = pf[_NOISE]
     most = 0
-    iv[:, _OUT_N] = 0
-    first, stop = (replay, replay + 1) if replay >= 0 else (0, y.shape[0])
+    for k in range(iv.shape[0]):
+        iv[k, _OUT_N] = 0
+    if task <= -2:  # the end of stream i's record
+        i = -2 - task
+        n = iv[i, _N]
+        if kind > 0 and n >= 2 * eL + 1:
+            sigma = noise_fixed if noise_fixed >= 0 else _noise_now(i, pi, iv, fv, buf)
+            _events(i, n - 1 - eL, sigma, pf, pi, kv, iv, fv, buf, out)
+        if iv[i, _M_ON] != 0:
+            m = iv[i, _M_M]
+            if iv[i, _M_SCORED] <= m - 1:
+                _scores(i, iv[i, _M_SCORED], m - 1, m, pi, kv, iv, fv, buf, zall)
+            if iv[i, _M_NEXT] <= m - 1:
+                _peaks(i, iv[i, _M_NEXT], m - 1, m - 1, pf, pi, iv, buf, out)
+            iv[i, _M_NEXT] = m
+        iv[i, _DUE] = _INF
+        return iv[i, _OUT_N]
+    replay = task
+    if replay >= 0:  # start stream i's matched filter
+        if fv[replay, _M_SIGMA] < 0:
+            fv[replay, _M_SIGMA] = _noise_now(replay, pi, iv, fv, buf)
+        # std(m) / sigma: the residual's response to one sample of y, through h, with g
+        # linearised near y = u = 1e-3 (off 0, where the block's sgn jumps); on the
+        # stream's bank (left at zero) and, as scratch, its residual ring (which the
+        # filter writes before it reads): the base run at [0, L + 2), the response at
+        # [L + 2, 4 L + 3) (L zeros, the response at samples 1 .. L + 1, L zeros)
+        ring, row = bank[replay], buf[replay]
+        ores = orr + mL + 2
+        for k in range(3 * mL + 1):
+            row[ores + k] = 0.0
+        for rep in range(3):  # the base run, the probe's, and the bank back to zero
+            for a in range(ring.shape[0]):
+                for c in range(ring.shape[1]):
+                    for k in range(ring.shape[2]):
+                        ring[a, c, k] = 0.0
+            if rep == 2:
+                break
+            for m in range(mL + 2):
+                ys = 1e-3 + 1e-6 if rep == 1 and m == 1 else 1e-3
+                r = _residual_sample(ring, m, ys, 1e-3, pf, pi, row, xs)
+                if rep == 0:
+                    row[orr + m] = r
+                elif m >= 1:
+                    row[ores + mL + m - 1] = (r - row[orr + m]) / 1e-6
+        total = 0.0
+        oh = pi[_O_H]
+        for c in range(2 * mL + 1):
+            v = 0.0
+            for tap in range(mL + 1):
+                v += row[ores + c + tap] * kv[oh + tap]
+            total += v * v
+        fv[replay, _M_CNORM] = math.sqrt(total)
+        iv[replay, _M_ON] = 1
+        iv[replay, _M_BASE] = max(0, iv[replay, _N] - Rh)
+        iv[replay, _M_M] = iv[replay, _M_NEXT] = iv[replay, _M_SCORED] = iv[replay, _M_POS] = 0
+    first, stop = (replay, replay + 1) if replay >= 0 else (0, count.shape[0])
     for i in range(first, stop):
         k = iv[i, _N] - iv[i, _M_BASE] if replay >= 0 else count[i]
         if k <= 0:
@@ -521,16 +544,38 @@ def detect_run(y, u, count, replay, pf, pi, kv, iv, fv, buf, hist, bank, xs, out
                             buf[i, p - 4], buf[i, p - 3], buf[i, p - 2], buf[i, p - 1], ys
                         )
                         iv[i, _Z_FILL] = fill + 1
-                        if fill + 1 == B:
-                            _noise_block(i, pi, iv, fv, buf)
+                        if fill + 1 == B:  # a full block: the window's new noise std
+                            b = iv[i, _Z_BLOCKS]
+                            buf[i, nzs + b % K] = _mad_sigma(buf[i], ob, B, sel, 0.0)
+                            buf[i, nzm + b % K] = fv[i, _Z_BMAX]
+                            b += 1
+                            big = 0.0
+                            for t in range(min(b, K)):
+                                buf[i, sel + t] = buf[i, nzs + t]
+                                big = max(big, buf[i, nzm + t])
+                            fv[i, _Z_SIG] = median_of(buf[i], sel, min(b, K))
+                            fv[i, _Z_MAX] = big
+                            fv[i, _Z_BMAX] = 0.0
+                            iv[i, _Z_BLOCKS] = b
+                            iv[i, _Z_FILL] = 0
                 buf[i, o + pos] = ys
                 buf[i, o + pos + R] = ys
                 iv[i, _POS] = pos + 1 if pos + 1 < R else 0
                 n += 1
                 iv[i, _N] = n
-                if gate and n == iv[i, _G_AT]:
+                if gate and n == iv[i, _G_AT]:  # the gate's block: new slopes, the check
                     iv[i, _G_AT] = n + g_every
-                    _gate_block(i, n, pf, pi, kv, iv, fv, buf)
+                    c_lo = max(iv[i, _G_NEXT], gL)
+                    _fits(i, c_lo, n - 1 - gL, gL, pi[_G_SLOPE], pi[_O_GK], pi, kv, buf)
+                    vmax = fv[i, _G_VMAX]
+                    for c in range(c_lo, n - gL):
+                        vmax = max(vmax, abs(buf[i, ov + c - c_lo]))
+                    iv[i, _G_NEXT] = n - gL
+                    if n >= pi[_G_FIRST]:
+                        if vmax > pf[_G_LEVEL] * _noise_now(i, pi, iv, fv, buf):
+                            iv[i, _G_OPEN] = 1
+                        vmax = 0.0
+                    fv[i, _G_VMAX] = vmax
                 if kind > 0 and n == iv[i, _E_AT]:
                     iv[i, _E_AT] = n + e_every
                     sigma = noise_fixed if noise_fixed >= 0 else _noise_now(i, pi, iv, fv, buf)
@@ -541,7 +586,8 @@ def detect_run(y, u, count, replay, pf, pi, kv, iv, fv, buf, hist, bank, xs, out
                     hist[i, ohu + hp] = us
                     iv[i, _H_POS] = hp + 1 if hp + 1 < Rh else 0
             if iv[i, _M_ON] != 0:
-                # the matched filter: the residual of eq. (14), alpha = 1
+                # the matched filter: the residual of eq. (14), alpha = 1; windows
+                # reaching before the first sample are left out
                 m = iv[i, _M_M]
                 for c in range(n_ch):
                     xs[c] = g_value(pi[ogc + c], us, ys, buf[i, og + 2 * c],
@@ -549,7 +595,7 @@ def detect_run(y, u, count, replay, pf, pi, kv, iv, fv, buf, hist, bank, xs, out
                 ring = bank[i]
                 bank_advance(ring, m, xs, d, half_dt)
                 r = 0.0
-                if m >= mL:  # windows reaching before the first sample are left out
+                if m >= mL:
                     for t in range(n_terms):
                         r += buf[i, oc + t] * bank_tap(ring, m, pi[oo + t], lag, pi[ot + t], d)
                 mp = iv[i, _M_POS]  # = m mod Rr
@@ -558,8 +604,11 @@ def detect_run(y, u, count, replay, pf, pi, kv, iv, fv, buf, hist, bank, xs, out
                 iv[i, _M_POS] = mp + 1 if mp + 1 < Rr else 0
                 m += 1
                 iv[i, _M_M] = m
-                if m == iv[i, _M_NEXT] + mL + 2 * mw:
-                    _mf_block(i, m, pf, pi, kv, iv, fv, buf, out, zall)
+                nxt = iv[i, _M_NEXT]
+                if m == nxt + mL + 2 * mw:  # a block: scores, then peaks
+                    _scores(i, iv[i, _M_SCORED], m - 1 - mL, m, pi, kv, iv, fv, buf, zall)
+                    _peaks(i, nxt, nxt + mw - 1, m - 1 - mL, pf, pi, iv, buf, out)
+                    iv[i, _M_NEXT] = nxt + mw
         # when the stream's next output may change (a block of the gate, which checks
         # from G_FIRST on, of the events or of the matched filter)
         due = _INF
@@ -572,117 +621,6 @@ def detect_run(y, u, count, replay, pf, pi, kv, iv, fv, buf, hist, bank, xs, out
         iv[i, _DUE] = due
         most = max(most, iv[i, _OUT_N])
     return most
-
-
-@njit(cache=True)
-def _probe_norm(i, pf, pi, kv, buf, depth):
-    """``std(m) / sigma``: the residual's response to one sample of ``y``, through ``h``.
-
-    ``g`` is linearised near ``y = u = 1e-3`` (off 0, where the block's ``sgn`` jumps).
-    """
-    mL, n_terms, n_ch = pi[_ML], pi[_N_TERMS], pi[_N_CH]
-    oc, og, oh = pi[_O_COEF], pi[_O_GPAR], pi[_O_H]
-    ot, oo, ogc = pi[_O_TLABEL], pi[_O_TORDER], pi[_O_GCODE]
-    gcode, t_label, t_order = pi[ogc : ogc + n_ch], pi[ot : ot + n_terms], pi[oo : oo + n_terms]
-    gpar, coef = buf[i, og : og + 2 * n_ch], buf[i, oc : oc + n_terms]
-    d, half_dt, lag = pi[_D], pf[_HALF_DT], pi[_LAG]
-    ring = np.zeros((pi[_N_STAGES], n_ch, depth))
-    x = np.empty(n_ch)
-    base = np.empty(mL + 2)
-    for m in range(mL + 2):
-        base[m] = _residual_sample(
-            ring, m, 1e-3, 1e-3, gcode, gpar, coef, t_label, t_order, d, half_dt, lag, x
-        )
-    ring[:] = 0.0
-    resp = np.zeros(3 * mL + 1)  # L zeros, the response at samples 1 .. L + 1, L zeros
-    for m in range(mL + 2):
-        y = 1e-3 + 1e-6 if m == 1 else 1e-3
-        r = _residual_sample(
-            ring, m, y, 1e-3, gcode, gpar, coef, t_label, t_order, d, half_dt, lag, x
-        )
-        if m >= 1:
-            resp[mL + m - 1] = (r - base[m]) / 1e-6
-    total = 0.0
-    for c in range(2 * mL + 1):
-        v = 0.0
-        for tap in range(mL + 1):
-            v += resp[c + tap] * kv[oh + tap]
-        total += v * v
-    return math.sqrt(total)
-
-
-@njit(cache=True)
-def detect_start(i, coef, gpar, sigma, pf, pi, kv, iv, fv, buf, hist, bank, xs, out, zall):
-    """Start stream ``i``'s matched filter; replay the samples its history holds.
-
-    Args:
-        i: The stream.
-        coef: ``(T,)`` the value of each term's coefficient.
-        gpar: ``(2 C,)`` each label's two ``g`` parameters.
-        sigma: Noise std of ``y``; < 0: the stream's own estimate.
-        pf: As in :func:`detect_run`.
-        pi: As in :func:`detect_run`.
-        kv: As in :func:`detect_run`.
-        iv: As in :func:`detect_run`.
-        fv: As in :func:`detect_run`.
-        buf: As in :func:`detect_run`.
-        hist: As in :func:`detect_run` (the history it replays).
-        bank: As in :func:`detect_run`.
-        xs: As in :func:`detect_run`.
-        out: As in :func:`detect_run` (cleared first).
-        zall: As in :func:`detect_run`.
-
-    Returns:
-        The number of instants the replay decided.
-    """
-    oc, og = pi[_O_COEF], pi[_O_GPAR]
-    for t in range(coef.shape[0]):
-        buf[i, oc + t] = coef[t]
-    for c in range(gpar.shape[0]):
-        buf[i, og + c] = gpar[c]
-    bank[i] = 0.0
-    if sigma < 0:
-        sigma = _noise_now(i, pi, iv, fv, buf)
-    fv[i, _M_SIGMA] = sigma
-    fv[i, _M_CNORM] = _probe_norm(i, pf, pi, kv, buf, bank.shape[3])
-    iv[i, _M_ON] = 1
-    iv[i, _M_BASE] = max(0, iv[i, _N] - pi[_RH])
-    iv[i, _M_M] = iv[i, _M_NEXT] = iv[i, _M_SCORED] = iv[i, _M_POS] = 0
-    dummy = np.zeros((1, 1))
-    return detect_run(
-        dummy, dummy, np.zeros(1, dtype=np.int64), i, pf, pi, kv, iv, fv, buf, hist, bank, xs,
-        out, zall,
-    )  # fmt: skip
-
-
-@njit(cache=True)
-def detect_finish(i, pf, pi, kv, iv, fv, buf, out, zall):
-    """Decide stream ``i``'s positions left at the end of its record (outputs cleared).
-
-    Events: the centres whose window is complete; matched filter: every position, the
-    templates truncated at the record's end.
-    """
-    for k in range(iv.shape[0]):
-        iv[k, _OUT_N] = 0
-    n = iv[i, _N]
-    if pi[_KIND] > 0 and n >= 2 * pi[_EL] + 1:
-        sigma = pf[_NOISE] if pf[_NOISE] >= 0 else _noise_now(i, pi, iv, fv, buf)
-        _events(i, n - 1 - pi[_EL], sigma, pf, pi, kv, iv, fv, buf, out)
-    if iv[i, _M_ON] != 0:
-        m = iv[i, _M_M]
-        if iv[i, _M_SCORED] <= m - 1:
-            _scores(i, iv[i, _M_SCORED], m - 1, m, pi, kv, iv, fv, buf, zall)
-        if iv[i, _M_NEXT] <= m - 1:
-            _peaks(i, iv[i, _M_NEXT], m - 1, m - 1, pf, pi, iv, buf, out)
-        iv[i, _M_NEXT] = m
-    iv[i, _DUE] = _INF
-    return iv[i, _OUT_N]
-
-
-@njit(cache=True)
-def _noise_of(i, pi, iv, fv, buf):
-    """Stream ``i``'s current noise estimate (for :meth:`StreamDetector.noise`)."""
-    return _noise_now(i, pi, iv, fv, buf)
 
 
 # ----------------------------------------------------------------------- the state
@@ -822,7 +760,8 @@ class StreamDetector:
             _GATE: int(gate is not None), _GL: gL, _G_EVERY: g_every,
             _G_FIRST: max(2 * gL + 1, GATE_MIN_SAMPLES), _KIND: kind, _EL: eL,
             _E_EVERY: e_every, _MF: int(matched is not None), _ML: mL, _MW: mw, _D: d,
-            _LAG: lag, _N_TERMS: n_terms, _N_CH: n_ch, _N_STAGES: n_stages,
+            _LAG: lag, _N_TERMS: n_terms, _N_CH: n_ch, _N_STAGES: n_stages, _G_SLOPE: 1,
+            _E_SLOPE: int(kind == 2),
             _O_YR: offs["yr"], _RY: ry, _O_NZB: offs["nzb"], _B: NOISE_BLOCK,
             _O_NZS: offs["nzs"], _K: NOISE_BLOCKS, _O_NZM: offs["nzm"], _O_CQ: offs["cq"],
             _Q: int(queue) if kind else 1, _O_HY: 0, _O_HU: int(replay),
@@ -908,7 +847,7 @@ class StreamDetector:
 
     def noise(self, i: int) -> float:
         """Stream ``i``'s current noise estimate (inf before 10 samples)."""
-        return float(_noise_of(i, self._pi, self._iv, self._fv, self._buf))
+        return float(_noise_now(int(i), self._pi, self._iv, self._fv, self._buf))
 
     # ------------------------------------------------------------------ calls
 
@@ -936,7 +875,7 @@ class StreamDetector:
         y = np.asarray(y, dtype=np.float64).reshape(-1, 1)
         u = self._zeros if u is None else np.asarray(u, dtype=np.float64).reshape(-1, 1)
         count = self._ones if active is None else np.asarray(active, dtype=np.int64)
-        most = detect_run(y, u, count, -1, *self._args, *self._tail, self._none)
+        most = detect_run(-1, y, u, count, *self._args, *self._tail, self._none)
         if most > self._cap:
             self._check(most)
         return self.counts
@@ -944,7 +883,8 @@ class StreamDetector:
     def push_chunk(self, y: np.ndarray, u: np.ndarray, count: np.ndarray, zall=None):
         """Samples ``y[i, :count[i]]``, ``u[i, :count[i]]`` of each stream; see :meth:`push`."""
         zall = self._none if zall is None else zall
-        most = detect_run(y, u, count, -1, *self._args, *self._tail, zall)
+        y, u = np.ascontiguousarray(y), np.ascontiguousarray(u)
+        most = detect_run(-1, y, u, count, *self._args, *self._tail, zall)
         if most > self._cap:
             self._check(most)
         return self.counts
@@ -976,16 +916,28 @@ class StreamDetector:
         *_, gpar, coef = _kernel_model(self.model if model is None else model, coefs)
         if sigma is None:
             sigma = -1.0 if self.noise_std is None else self.noise_std
-        zall = self._none if zall is None else zall
-        self._check(detect_start(int(i), coef, gpar, float(sigma), *self._args, *self._tail, zall))
+        self._set_model(int(i), coef, gpar)
+        self._fv[i, _M_SIGMA] = float(sigma)
+        self._bank[i] = 0.0
+        self._call(int(i), zall)
         return self.new(i)
 
     def finish(self, i: int = 0, zall=None) -> np.ndarray:
         """Decide stream ``i``'s last positions (the end of its record); the instants [s]."""
-        zall = self._none if zall is None else zall
-        pf, pi, kv, iv, fv, buf, *_ = self._args
-        self._check(detect_finish(int(i), pf, pi, kv, iv, fv, buf, self._out, zall))
+        self._call(-2 - int(i), zall)
         return self.new(i)
+
+    def _set_model(self, i: int, coef: np.ndarray, gpar: np.ndarray) -> None:
+        """Stream ``i``'s coefficients and ``g`` parameters, into its row of ``buf``."""
+        oc, og = self._pi[_O_COEF], self._pi[_O_GPAR]
+        self._buf[i, oc : oc + len(coef)] = coef
+        self._buf[i, og : og + len(gpar)] = gpar
+
+    def _call(self, task: int, zall) -> None:
+        """One stream's start (``task = i``) or end (``-2 - i``): see :func:`detect_run`."""
+        zall = self._none if zall is None else zall
+        z = self._zeros
+        self._check(detect_run(task, z, z, self._ones, *self._args, *self._tail, zall))
 
 
 class OnlineSwitchDetector:
@@ -1074,11 +1026,11 @@ def residual(
     """The filtered residual ``sum_l c_l (s^{n_l} h) * g_l(u, y)`` at every sample (eq. 14)."""
     y = np.ascontiguousarray(y, dtype=np.float64).reshape(-1)
     u = np.ascontiguousarray(np.broadcast_to(np.asarray(u, dtype=np.float64), y.shape))
-    t_label, t_order, gcode, gpar, coef = _kernel_model(model, coefs)
-    d, lag = filt.samples(dt)
-    ring = np.zeros((filt.order + 1, len(gcode), bank_depth(filt.order, d, lag)))
+    *_, gpar, coef = _kernel_model(model, coefs)
+    det = StreamDetector(1, dt, matched=MatchedSpec(model, filt), replay=0)
+    det._set_model(0, coef, gpar)
     out = np.empty(len(y))
-    residual_run(y, u, gcode, gpar, coef, t_label, t_order, d, 0.5 * float(dt), lag, ring, out)
+    residual_run(y, u, det._pf, det._pi, det._buf[0], det._bank[0], det._xs, out)
     return out
 
 
@@ -1135,53 +1087,63 @@ def detect_switches(
     return Detection(times + t[0], weights, scores, float(threshold), sigma, z)
 
 
-def velocity_reversals(
-    t: np.ndarray,
-    y: np.ndarray,
-    half_window: float,
-    *,
-    noise_std: float | None = None,
-    threshold: float = DEFAULT_THRESHOLD,
-) -> np.ndarray:
-    """Instants where ``y'`` changes sign significantly (the pendulum's friction switches).
+def _event_function(kind: str, name: str, doc: str):
+    """A batch event detector of ``kind`` over a whole record (:func:`_crossings`).
 
-    A friction jump only bends ``y''``; at the seed's noise levels no window shorter
-    than the dwell time sees it (measured: ``|m| / std(m)`` of 0.2-3 at the true
-    instants). Its instants are, by the model (eq. 36), the zeros of ``y'``: the slope
-    of a local line over ``+-half_window`` (std ``sigma / sqrt(sum s^2)``) is followed,
-    and a reversal declared where it goes from beyond ``threshold`` stds on one side to
-    beyond it on the other; the instant is the slope's zero crossing (linear
-    interpolation), the middle one if noise makes it cross several times.
-
-    Args:
-        t: Sample times [s], uniform.
-        y: Measured output.
-        half_window: Half-width of the local fit [s].
-        noise_std: Noise std of ``y``; default: estimated from ``y``.
-        threshold: Significance of the slope on each side, in stds.
-
-    Returns:
-        The instants [s].
+    The public functions below are made by it, so their one signature is written once.
     """
-    return _crossings(t, y, half_window, noise_std, threshold, "extremum")
+
+    def detect(
+        t: np.ndarray,
+        y: np.ndarray,
+        half_window: float,
+        *,
+        noise_std: float | None = None,
+        threshold: float = DEFAULT_THRESHOLD,
+    ) -> np.ndarray:
+        return _crossings(t, y, half_window, noise_std, threshold, kind)
+
+    detect.__name__ = detect.__qualname__ = name
+    detect.__doc__ = doc
+    return detect
 
 
-def level_crossings(
-    t: np.ndarray,
-    y: np.ndarray,
-    half_window: float,
-    *,
-    noise_std: float | None = None,
-    threshold: float = DEFAULT_THRESHOLD,
-) -> np.ndarray:
-    """Instants where ``y`` changes sign significantly (the rocking block's impacts).
+velocity_reversals = _event_function(
+    "extremum",
+    "velocity_reversals",
+    r"""Instants where ``y'`` changes sign significantly (the pendulum's friction switches).
 
-    As :func:`velocity_reversals`, with the local mean over ``+-half_window`` (std
-    ``sigma / sqrt(2 L + 1)``) in place of the slope: the block's impacts are, by
-    Housner's law, where ``theta = 0``, and a sign change of the angle is far easier to
-    see than the small velocity jump.
-    """
-    return _crossings(t, y, half_window, noise_std, threshold, "zero")
+A friction jump only bends ``y''``; at the seed's noise levels no window shorter
+than the dwell time sees it (measured: ``|m| / std(m)`` of 0.2-3 at the true
+instants). Its instants are, by the model (eq. 36), the zeros of ``y'``: the slope
+of a local line over ``+-half_window`` (std ``sigma / sqrt(sum s^2)``) is followed,
+and a reversal declared where it goes from beyond ``threshold`` stds on one side to
+beyond it on the other; the instant is the slope's zero crossing (linear
+interpolation), the middle one if noise makes it cross several times.
+
+Args:
+    t: Sample times [s], uniform.
+    y: Measured output.
+    half_window: Half-width of the local fit [s].
+    noise_std: Noise std of ``y``; default: estimated from ``y``.
+    threshold: Significance of the slope on each side, in stds.
+
+Returns:
+    The instants [s].
+""",
+)
+
+level_crossings = _event_function(
+    "zero",
+    "level_crossings",
+    r"""Instants where ``y`` changes sign significantly (the rocking block's impacts).
+
+As :func:`velocity_reversals`, with the local mean over ``+-half_window`` (std
+``sigma / sqrt(2 L + 1)``) in place of the slope: the block's impacts are, by
+Housner's law, where ``theta = 0``, and a sign change of the angle is far easier to
+see than the small velocity jump.
+""",
+)
 
 
 def _crossings(t, y, half_window, noise_std, threshold, kind):
