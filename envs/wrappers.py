@@ -59,7 +59,8 @@ class EstimateInfo:
         zeta: The switching function ``alpha_1(t_k)/alpha_2(t_k)`` (eq. 15), or NaN.
         n_samples: Samples processed.
         n_missing: NaN samples held.
-        switch_times: Every switch instant detected so far [s].
+        switch_times: Every switch instant detected so far [s] (the last 4096 on a longer
+            episode: :data:`~impulsive_gym.estimators.online.MAX_SWITCHES`).
         new_switches: The instants decided at this step [s].
         time_since_switch: Time since the last detected instant (or ``t = 0``) [s].
     """

@@ -22,6 +22,7 @@ sample do not grow with the stream.
 
 from __future__ import annotations
 
+import collections
 import math
 from types import SimpleNamespace
 from typing import NamedTuple
@@ -44,6 +45,9 @@ EVENT_KINDS = {"friction-pendulum": "extremum", "rocking-block": "zero"}
 # threshold is in noise stds, so coefficients within ~10 % only cost a little score.
 DETECT_RTOL = 0.1
 _BUFFER = 64  # samples a single stream buffers between two compiled calls
+# Instants kept in the running estimate's history (memory stays flat on endless streams;
+# an episode with fewer switches keeps every one).
+MAX_SWITCHES = 4096
 _NONE = np.array([])  # no instant decided (shared: never written to)
 _NONE.flags.writeable = False
 
@@ -164,7 +168,8 @@ class OnlineEstimate(NamedTuple):
         estimate: The annihilation estimator's :class:`~.annihilation.Estimate`.
         identifiable: ``estimate.identifiable`` and the output has moved beyond its
             noise (:class:`MotionGate`).
-        switch_times: Every instant detected so far [s].
+        switch_times: Every instant detected so far [s], the last :data:`MAX_SWITCHES`
+            of them on a longer stream.
         new_switches: The instants this sample decided [s].
         time_since_switch: Time from the last detected instant (or from ``t = 0``) to
             the last sample [s].
@@ -348,7 +353,8 @@ class OnlineIdentifier:
         self._moved = False
         self._waiting = self._matched  # the matched filter has yet to start
         self._last_switch = 0.0
-        self.switch_times: list[float] = []
+        self.switch_times: collections.deque[float] = collections.deque(maxlen=MAX_SWITCHES)
+        self.n_switches = 0  # every instant detected since the reset
         self._switch_tuple: tuple[float, ...] = ()
         self.last: OnlineEstimate | None = None
 
@@ -388,6 +394,7 @@ class OnlineIdentifier:
             fresh += tuple(new.tolist())
         if fresh:
             self.switch_times.extend(fresh)
+            self.n_switches += len(fresh)
             self._switch_tuple = tuple(self.switch_times)
             self._last_switch = fresh[-1]
         since = t - self._last_switch

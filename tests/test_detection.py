@@ -318,3 +318,21 @@ def test_a_million_samples_run_at_flat_cost_and_memory():
     lap = np.diff(times)
     assert np.median(lap[-3:]) < 2 * np.median(lap[:3]) + 0.01
     assert found == pytest.approx(n * 0.05 * 0.45 / math.pi, abs=2)  # every reversal
+
+
+def test_the_identifiers_switch_history_is_bounded(monkeypatch):
+    # an endless stream keeps the last MAX_SWITCHES instants (flat memory) and counts all
+    from impulsive_gym.envs.rollout import rollout
+    from impulsive_gym.estimators import online
+
+    rec = rollout("impulsive/Thermostat-v0", 120.0, seed=0, dt=0.02)
+    full = online.OnlineIdentifier("thermostat", 0.02)
+    for k, yk in enumerate(rec.y_true):
+        full.update(k * 0.02, float(yk))
+    assert full.n_switches == len(full.switch_times) > 8
+    monkeypatch.setattr(online, "MAX_SWITCHES", 5)
+    kept = online.OnlineIdentifier("thermostat", 0.02)
+    for k, yk in enumerate(rec.y_true):
+        out = kept.update(k * 0.02, float(yk))
+    assert kept.n_switches == full.n_switches
+    assert out.switch_times == tuple(full.switch_times)[-5:]
