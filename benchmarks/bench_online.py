@@ -8,8 +8,12 @@ and the switch detection, what the env wrappers run at every step):
 * **window**: the cost a sample [us] past the modulating rise with the preset's dwell
   bound and with 10 times it (a filter support 10 times longer), and their ratio;
 * **stream**: the cost of the first 10^4 samples after the rise and of the last 10^4 of a
-  10^6-sample stream, and their ratio;
-* **memory**: ``tracemalloc``'s traced memory after 10^4 samples and after 10^6 [KiB].
+  10^6-sample stream (each the fastest of three consecutive blocks: this machine's
+  timings vary from block to block), and their ratio;
+* **memory**: ``tracemalloc``'s traced memory after 10^4 samples and after 10^6 [KiB],
+  and the switches detected: the identifier keeps the last
+  :data:`~impulsive_gym.estimators.online.MAX_SWITCHES` instants, so its memory grows
+  with them up to that bound and no further; everything else is allocated at reset.
 
 Prints a markdown table. Usage: ``python benchmarks/bench_online.py [--samples N]``.
 """
@@ -47,7 +51,7 @@ def cost(ident: OnlineIdentifier, y: np.ndarray, u: np.ndarray, start: int, n: i
     return (time.perf_counter() - begin) / n * 1e6
 
 
-def window_ratio(name: str, repeat: int = 3) -> tuple[float, float]:
+def window_ratio(name: str, repeat: int = 5) -> tuple[float, float]:
     """Cost a sample [us] at the preset's dwell bound and at 10 times it (best of repeats)."""
     out = []
     for factor in (1.0, 10.0):
@@ -59,21 +63,21 @@ def window_ratio(name: str, repeat: int = 3) -> tuple[float, float]:
     return out[0], out[1]
 
 
-def stream(name: str, n: int) -> tuple[float, float, float, float]:
-    """First and last ``BLOCK`` costs [us] of an ``n``-sample stream; memory [KiB] at both."""
+def stream(name: str, n: int) -> tuple[float, float, float, float, int]:
+    """First and last costs [us] of an ``n``-sample stream; memory [KiB]; switches found."""
     ident = OnlineIdentifier(name, DT[name])
     y, u = record(n, DT[name])
     rise = ident.estimator.n_switch + 2 * ident.estimator.min_samples
     cost(ident, y, u, 0, rise)
-    first = cost(ident, y, u, rise, BLOCK)
+    first = min(cost(ident, y, u, rise + r * BLOCK, BLOCK) for r in range(3))
     tracemalloc.start()
-    cost(ident, y, u, rise + BLOCK, BLOCK)
+    cost(ident, y, u, rise + 3 * BLOCK, BLOCK)
     early, _ = tracemalloc.get_traced_memory()
-    cost(ident, y, u, rise + 2 * BLOCK, n - rise - 3 * BLOCK)
+    cost(ident, y, u, rise + 4 * BLOCK, n - rise - 7 * BLOCK)
     late, _ = tracemalloc.get_traced_memory()
     tracemalloc.stop()
-    last = cost(ident, y, u, n - BLOCK, BLOCK)
-    return first, last, early / 1024, late / 1024
+    last = min(cost(ident, y, u, n - (3 - r) * BLOCK, BLOCK) for r in range(3))
+    return first, last, early / 1024, late / 1024, ident.n_switches
 
 
 def main() -> None:
@@ -83,15 +87,15 @@ def main() -> None:
     args = parser.parse_args()
     print(
         "| preset | us/sample, dwell x1 | x10 | ratio | first 1e4 [us] | last 1e4 [us] | ratio "
-        "| memory at 1e4 / end [KiB] |"
+        "| memory at 1e4 / end [KiB] | switches found |"
     )
-    print("|---|---:|---:|---:|---:|---:|---:|---:|")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
     for name in MODELS:
         w1, w10 = window_ratio(name)
-        first, last, early, late = stream(name, args.samples)
+        first, last, early, late, found = stream(name, args.samples)
         print(
             f"| {name} | {w1:.2f} | {w10:.2f} | {w10 / w1:.2f} | {first:.2f} | {last:.2f} "
-            f"| {last / first:.2f} | {early:.1f} / {late:.1f} |"
+            f"| {last / first:.2f} | {early:.1f} / {late:.1f} | {found} |"
         )
 
 
