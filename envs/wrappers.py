@@ -42,11 +42,13 @@ def _same(a: Any, b: Any) -> bool:
     return type(a) is type(b) and a == b
 
 
-@dataclasses.dataclass(frozen=True, eq=False)
+@dataclasses.dataclass(eq=False, slots=True)
 class EstimateInfo:
     """The running estimate put in ``info["estimate"]`` by :class:`EstimatorWrapper`.
 
-    Equality counts NaN equal to NaN, so that two runs with the same seed compare equal
+    Made afresh at every step (not frozen: a frozen dataclass's init cost twice as much;
+    not a tuple: Gymnasium's checker compares tuples entry by entry). Equality counts
+    NaN equal to NaN, so that two runs with the same seed compare equal
     (Gymnasium's ``check_env`` compares infos).
 
     Attributes:

@@ -479,7 +479,7 @@ FLOAT_ARRAYS = (
     "g_med", "g_sigma", "g_theta", "g_limit", "theta", "se", "value", "rel", "gamma",
     "zeta", "g_par", "alpha_tab", "omega", "power", "noise_gram", "fscalars", "w_q",
     "w_gv", "w_xb", "w_xf", "w_tv", "w_th", "w_ss", "w_v", "w_thp", "w_trig", "w_med",
-    "w_solve",
+    "w_solve", "out",
 )  # fmt: skip
 # the int scalars, in order
 INT_SCALARS = (
@@ -636,6 +636,7 @@ def _process(ys, us, active, mode, every, diag, f_ring, b_ring, ia, fa, il, fl, 
     o_trig = fl[34, 0]
     o_w_med = fl[35, 0]
     o_w_solve = fl[36, 0]
+    o_out = fl[37, 0]
     s_w_solve = fl[36, 1]
     xb = fa[o_xb : o_xb + s_xb]
     xf = fa[o_xf : o_xf + s_xf]
@@ -919,6 +920,18 @@ def _process(ys, us, active, mode, every, diag, f_ring, b_ring, ia, fa, il, fl, 
                         cross += p0 * pv
             fa[o_gamma + i] = math.sqrt(sq)
             fa[o_zeta + i] = cross / den if (sq > 0 and den != 0) else math.nan
+        # the stream's estimate as one row (what a single stream's caller reads at once):
+        # values, rel. standard errors, gamma, zeta, identifiable, gated, n, n_missing
+        orow = o_out + i * (2 * P + 6)
+        for p in range(P):
+            fa[orow + p] = fa[o_value + i * P + p]
+            fa[orow + P + p] = fa[o_rel + i * P + p]
+        fa[orow + 2 * P] = fa[o_gamma + i]
+        fa[orow + 2 * P + 1] = fa[o_zeta + i]
+        fa[orow + 2 * P + 2] = ia[o_ident + i]
+        fa[orow + 2 * P + 3] = ia[o_gated + i]
+        fa[orow + 2 * P + 4] = ia[o_n_arr + i]
+        fa[orow + 2 * P + 5] = ia[o_n_missing + i]
         if mode == 1:
             for p in range(P):
                 theta_out[kk, p] = fa[o_theta + p]

@@ -557,6 +557,7 @@ class AnnihilationEstimator:
             "w_tv": np.zeros(n_taps), "w_th": np.zeros(P), "w_ss": np.zeros(P),
             "w_v": np.zeros(m), "w_thp": np.zeros(P), "w_trig": np.zeros(2 * len(omegas) + 1),
             "w_med": np.zeros(K.NOISE_SUPPORTS), "w_solve": np.zeros(K.workspace_size(ng)),
+            "out": np.zeros((N, 2 * P + 6)),
         }  # fmt: skip
         self._I, self._LI, self._iv = K.arena(ints, K.INT_ARRAYS, np.int64)
         self._F, self._LF, self._fv = K.arena(floats, K.FLOAT_ARRAYS, np.float64)
@@ -567,6 +568,7 @@ class AnnihilationEstimator:
         self.gamma, self.zeta = fv["gamma"], fv["zeta"]
         self.ident, self.gated = iv["ident"], iv["gated"]
         self._q = fv["w_q"]
+        self._out = fv["out"]  # each stream's estimate as one row (the kernel writes it)
         self._all = np.ones(N, dtype=np.bool_)
         self._zeros = np.zeros(N)
         self._y1 = np.zeros(1)
@@ -615,6 +617,12 @@ class AnnihilationEstimator:
             fv[name][m] = math.nan
         for name in ("se", "rel"):
             fv[name][m] = math.inf
+        P = len(self.param_names)
+        out = self._out
+        out[m] = 0.0  # the blank estimate: no sample, nothing identifiable
+        out[m, :P] = math.nan
+        out[m, P : 2 * P] = math.inf
+        out[m, 2 * P : 2 * P + 2] = math.nan
 
     def known_of(self, i: int) -> dict[str, float]:
         """Stream ``i``'s known constants: unknowns held fixed and parameters of ``g``."""
@@ -739,17 +747,17 @@ class AnnihilationEstimator:
         return {name: values[..., p] for p, name in enumerate(self.param_names)}
 
     def _estimate(self, i: int = 0) -> Estimate:
-        names = self.param_names
-        v, r = self.values[i].tolist(), self.rel[i].tolist()
+        names, P = self.param_names, len(self.param_names)
+        row = self._out[i].tolist()
         return Estimate(
-            dict(zip(names, v, strict=True)),
-            self.ident.item(i) != 0,
-            dict(zip(names, r, strict=True)),
-            self.gamma.item(i),
-            self.zeta.item(i),
-            self._n.item(i),
-            self._n_missing.item(i),
-            self.gated.item(i) != 0,
+            dict(zip(names, row[:P], strict=True)),
+            row[2 * P + 2] != 0,
+            dict(zip(names, row[P : 2 * P], strict=True)),
+            row[2 * P],
+            row[2 * P + 1],
+            int(row[2 * P + 4]),
+            int(row[2 * P + 5]),
+            row[2 * P + 3] != 0,
         )
 
     def estimates(self) -> BatchEstimate:
