@@ -1,4 +1,4 @@
-"""Switch-agnostic estimators of impulsive plants (numpy/scipy only, no Gymnasium).
+"""Switch-agnostic estimators of impulsive plants (numpy/scipy, numba kernels; no Gymnasium).
 
 The annihilation method of the seed paper: multiply the model (8) by modulating
 functions that vanish at 0, convolve with compactly supported filters shorter than the

@@ -35,5 +35,5 @@ def test_imports_point_down_the_layers(layer):
                     assert parts[1] in allowed, f"{path.name} imports {name}"
                 if layer == "estimators":
                     assert parts[0] not in {"gymnasium", "stable_baselines3", "torch", "pymunk"}, (
-                        f"{path.name} imports {name}: estimators are numpy/scipy only"
+                        f"{path.name} imports {name}: estimators are numpy, scipy and numba"
                     )
