@@ -214,18 +214,17 @@ class _Design:
     def _build(self) -> None:
         """Every table of the kernels."""
         model, config, dt = self.model, self.config, self.dt
-        set_ = setattr
         d, own_lag = config.filt.samples(dt)
         lags = [grid_samples("row delay", tau, dt) for tau in config.row_delays]
-        set_(self, "d", d)
-        set_(self, "offsets", [own_lag + lag for lag in lags])
-        set_(self, "rows", config.rows)
-        set_(self, "n_square", len(config.row_delays))
-        set_(self, "n_groups", 1 + len(self.unknowns))
+        self.d = d
+        self.offsets = [own_lag + lag for lag in lags]
+        self.rows = config.rows
+        self.n_square = len(config.row_delays)
+        self.n_groups = 1 + len(self.unknowns)
         labels = list(model.labels)
-        set_(self, "labels", labels)
+        self.labels = labels
         top = max(model.max_order(label) for label in labels)
-        set_(self, "top", top)
+        self.top = top
         # full signals alpha_j^(m) g_label (the rise), and the basis after it
         signals = [
             (label, j, m)
@@ -233,7 +232,7 @@ class _Design:
             for j in range(self.n_cols)
             for m in range(model.max_order(label) + 1)
         ]
-        set_(self, "signals", signals)
+        self.signals = signals
         rise, coeffs = 0.0, {}
         for j, alpha in enumerate(config.alphas):
             times = alpha
@@ -256,19 +255,19 @@ class _Design:
                             c[("sin", h * times.omega)] = sin_c
                 coeffs[(j, m)] = c
         funcs = sorted({b for c in coeffs.values() for b in c}, key=repr)
-        set_(self, "basis", [(label, b) for label in labels for b in funcs])
-        set_(self, "basis_coeffs", coeffs)
+        self.basis = [(label, b) for label in labels for b in funcs]
+        self.basis_coeffs = coeffs
         window = config.filt.order * d + max(self.offsets)
-        set_(self, "n_switch", math.ceil(rise / dt) + window + 2)
+        self.n_switch = math.ceil(rise / dt) + window + 2
         # the structure of the combinations (weights of a reference known set)
         full = self._term_combos({name: 1.0 for name in self.known_names})
         f_struct, f_taps, f_nsq, f_csq = self._tables(full, "full")
         basis = self._basis_combos(full)
         b_struct, b_taps, b_nsq, b_csq = self._tables(basis, "basis")
-        set_(self, "f_tables", (f_struct, f_taps, f_nsq, f_csq))
-        set_(self, "b_tables", (b_struct, b_taps, b_nsq, b_csq))
+        self.f_tables = (f_struct, f_taps, f_nsq, f_csq)
+        self.b_tables = (b_struct, b_taps, b_nsq, b_csq)
         max_off = max(self.offsets)
-        set_(self, "depth", K.bank_depth(config.filt.order, d, max_off))
+        self.depth = K.bank_depth(config.filt.order, d, max_off)
         # the alpha table of the rise, (n_switch, J, top + 1)
         t = np.arange(self.n_switch) * dt
         tab = np.zeros((self.n_switch, self.n_cols, top + 1))
@@ -277,7 +276,7 @@ class _Design:
             vals = alpha.evaluate(t, range(top + 1), trig)
             for m in range(top + 1):
                 tab[:, j, m] = vals[m]
-        set_(self, "alpha_tab", tab)
+        self.alpha_tab = tab
         # minors (r1, r2, c1, c2) of the square rows, monomials (p, q)
         minors = [
             (r1, r2, c1, c2)
@@ -285,16 +284,11 @@ class _Design:
             for c1, c2 in itertools.combinations(range(self.n_cols), 2)
         ]
         monos = [(p, q) for p in range(self.n_groups) for q in range(p, self.n_groups)]
-        set_(self, "minors", np.array(minors, dtype=np.int64).reshape(-1, 4))
-        set_(self, "monomials", monos)
-        set_(self, "monos", np.array(monos, dtype=np.int64))
-        set_(
-            self,
-            "lin_index",
-            np.array(
-                [monos.index((0, p + 1)) - 1 for p in range(len(self.unknowns))], dtype=np.int64
-            ),
-        )
+        self.minors = np.array(minors, dtype=np.int64).reshape(-1, 4)
+        self.monomials = monos
+        self.monos = np.array(monos, dtype=np.int64)
+        lin = [monos.index((0, p + 1)) - 1 for p in range(len(self.unknowns))]
+        self.lin_index = np.array(lin, dtype=np.int64)
 
     def _term_combos(self, known: Mapping[str, float]) -> list[tuple]:
         """The combinations ``(p, r, j, k, offset, signal, w)`` of every row (eq. 22-23).
