@@ -778,13 +778,11 @@ class AnnihilationEstimator:
                 f"update() feeds a single stream; this estimator has {self.num}: "
                 "use update_streams()"
             )
-        n = int(self._n[0])
+        n = self._n.item(0)
         expected = n * self.dt
-        if not abs(t - expected) <= 1e-6 * self.dt + 1e-9 * abs(expected):  # (NaN misses)
+        if self._off_grid(t, expected):
             raise self._grid_error(n, t, expected)
-        self._y1[0] = y
-        self._u1[0] = 0.0 if u is None else u
-        K.core_step(self._y1, self._u1, self._all, *self._args)
+        self.step(y, 0.0 if u is None else u)
         return self._estimate(0)
 
     def step(self, y: float, u: float = 0.0) -> None:
