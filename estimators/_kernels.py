@@ -5,7 +5,7 @@ Every computation that runs once per sample is written here once, as a numba
 env: ``N = 1``; a vector env: one stream per copy; a whole record: one stream, sample
 after sample). :class:`~.annihilation.AnnihilationEstimator` owns the arrays, checks the
 input and calls :func:`core_step` (one sample of every active stream) or
-:func:`core_run` (many samples of one stream); both run :func:`_sample`, so online,
+:func:`core_run` (many samples of one stream); both run :func:`_process`, so online,
 batch and vector give the same numbers by construction.
 
 Per sample and stream (seed notation, :mod:`.annihilation`):
