@@ -741,17 +741,23 @@ class AnnihilationEstimator:
         return {name: values[..., p] for p, name in enumerate(self.param_names)}
 
     def _estimate(self, i: int = 0) -> Estimate:
-        names, P = self.param_names, len(self.param_names)
+        names = self.param_names
         row = self._out[i].tolist()
+        k = 2 * len(names)
+        if k == 2:  # one unknown (dict literals: half the cost of dict(zip(...)))
+            params, rel = {names[0]: row[0]}, {names[0]: row[1]}
+        else:
+            params = dict(zip(names, row[: k // 2], strict=True))
+            rel = dict(zip(names, row[k // 2 : k], strict=True))
         return Estimate(
-            dict(zip(names, row[:P], strict=True)),
-            row[2 * P + 2] != 0,
-            dict(zip(names, row[P : 2 * P], strict=True)),
-            row[2 * P],
-            row[2 * P + 1],
-            int(row[2 * P + 4]),
-            int(row[2 * P + 5]),
-            row[2 * P + 3] != 0,
+            params,
+            row[k + 2] != 0,
+            rel,
+            row[k],
+            row[k + 1],
+            int(row[k + 4]),
+            int(row[k + 5]),
+            row[k + 3] != 0,
         )
 
     def estimates(self) -> BatchEstimate:
