@@ -95,9 +95,7 @@ class VectorEstimatorWrapper(gym.vector.VectorWrapper):
             **self._common,
         )
         self._kwargs = kwargs
-        single_est = make_estimator(
-            self.name, self.dt, dwell=self.dwell, switch_gate=False, **kwargs[0]
-        )
+        single_est = make_estimator(self.name, self.dt, dwell=self.dwell, **kwargs[0])
         self._single = single_est  # the model, unknowns and report of every copy
         self.uses_input = single_est.model.uses_input
         self.param_names = tuple(

@@ -119,8 +119,8 @@ class BatchAnnihilationEstimator(AnnihilationEstimator):
                 input; every stream must name the same ones) and the model's constants
                 (e.g. ``{"alpha": 0.2, "g": 9.81}`` for the rocking block).
             **preset: Further arguments of :func:`~.presets.make_estimator` for all
-                (``switch_gate`` defaults to False: the minors alone, as
-                :class:`~.online.OnlineIdentifier`).
+                (``switch_gate`` defaults to the preset's gate, as in
+                :func:`~.identify.identify` and :class:`~.online.OnlineIdentifier`).
 
         Returns:
             The batch estimator.
@@ -129,7 +129,6 @@ class BatchAnnihilationEstimator(AnnihilationEstimator):
 
         if isinstance(num, bool) or not isinstance(num, int) or num < 1:
             raise ValueError(f"num must be an integer >= 1, actual value: {num!r}")
-        preset.setdefault("switch_gate", False)
         base = make_estimator(name, dt, dwell=dwell, **preset)
         if known_per_env is None:
             return cls([base] * num)

@@ -189,8 +189,9 @@ def run_stage1(
     model = model_description(name, **model_kw)
     if u is None:
         u = np.zeros_like(y)
-    # stage 1 of the two-stage method: the minors alone (a gated one refines the same)
-    est = make_estimator(name, dt, dwell=dwell, known=known, switch_gate=False, **model_kw)
+    # stage 1: the preset's estimator (the switch gate where it helps, presets.GATE), the
+    # same as the wrappers' and the batched estimator's
+    est = make_estimator(name, dt, dwell=dwell, known=known, **model_kw)
     stage1 = est.run(t - t[0], y, u if model.uses_input else None, diagnostics=False).final
     coefs = model_values(stage1.params)
     held = model_values(known or {})

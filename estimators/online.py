@@ -306,7 +306,6 @@ class OnlineIdentifier:
         if dwell is None:
             dwell = DEFAULT_DWELL[name] if name is not None else math.inf
         self.dwell = float(dwell)
-        preset.setdefault("switch_gate", False)  # stage 1 as in identify and the batched path
         self.estimator = (
             make_estimator(name, dt, dwell=self.dwell, **preset) if estimator is None else estimator
         )

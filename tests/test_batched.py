@@ -55,7 +55,7 @@ def singles_for(name, dt, kw, known):
     for i in range(N):
         extra = dict(known[i]) if known else {}
         coefs = {k: extra.pop(k) for k in list(extra) if k == "m"}
-        out.append(make_estimator(name, dt, known=coefs or None, switch_gate=False, **kw, **extra))
+        out.append(make_estimator(name, dt, known=coefs or None, **kw, **extra))
     return out
 
 
@@ -81,9 +81,7 @@ def run_both(name, dt, kw, known, reset_known, steps=None):
                 batch.set_known(2, reset_known)
                 new = {**(known[2] if known else {}), **reset_known}
                 coefs = {k: new.pop(k) for k in list(new) if k == "m"}
-                singles[2] = make_estimator(
-                    name, dt, known=coefs or None, switch_gate=False, **kw, **new
-                )
+                singles[2] = make_estimator(name, dt, known=coefs or None, **kw, **new)
         est = batch.update(y[k], u[k] if uses_input else None)
         got.append([est.stream(i) for i in range(N)])
         want.append(

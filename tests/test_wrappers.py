@@ -67,8 +67,8 @@ def test_wrapped_env_passes_both_checkers(env_id):
 def test_wrapper_estimate_equals_the_batch_estimator(env_id):
     env, y, u, obs, info = run_wrapped(env_id, noise_std=0.01, seed=3)
     base = env.unwrapped
-    # the wrapper's stage 1 is the minors alone (switch_gate=False), as identify's
-    est = make_estimator(base.model_name, base.dt, switch_gate=False, **base.estimator_kwargs())
+    # the wrapper's stage 1 is the preset's (gated where the preset says), as identify's
+    est = make_estimator(base.model_name, base.dt, **base.estimator_kwargs())
     # with an input, the last sample waits for the input the next step would reveal
     n = len(y) - 1 if est.model.uses_input else len(y)
     t = np.arange(n) * base.dt
