@@ -26,8 +26,10 @@ Per sample and stream (seed notation, :mod:`.annihilation`):
 7. the estimate: the gate's linear least squares once it is ready, else the minors'
    (one unknown: the exact minimiser of the quartic, :func:`quartic_argmin`; several:
    the linear least squares in the redundant monomials, then Gauss-Newton,
-   :func:`minors_solve`), its standard errors, ``gamma = ||P(theta, t)||_F`` (eq. 25)
-   and ``zeta = alpha_1(t_k) / alpha_2(t_k)`` (eq. 15).
+   :func:`minors_solve`), its standard errors (the larger of the least squares' and,
+   for the gate and the quartic, the sandwich over blocks, :func:`_fold_blocks`),
+   ``gamma = ||P(theta, t)||_F`` (eq. 25) and ``zeta = alpha_1(t_k) / alpha_2(t_k)``
+   (eq. 15).
 
 Layouts. ``Q`` of one sample is flat, index ``(p R + r) J + j`` (``P + 1`` groups,
 ``R`` rows, ``J`` columns); the square rows ``r < R_sq`` of group ``p`` are the
@@ -442,10 +444,11 @@ def minors_solve(Gu, monos, lin_index, n_eq, theta, se, w):
 
 
 @njit(cache=True)
-def _diag_inverse(w, on, P, var, se, ow):
+def _diag_inverse(w, on, P, var, se, ow, ob=-1):
     """``se_a = sqrt(max((N^-1)_aa var, 0))``, ``N`` ``(P, P)`` at ``w[on:]``; inf if singular.
 
-    ``w[ow : ow + P P + 2 P]`` is scratch.
+    With ``ob >= 0`` the larger of that and the sandwich ``(N^-1 B N^-1)_aa``, ``B``
+    ``(P, P)`` at ``w[ob:]``. ``w[ow : ow + P P + 2 P]`` is scratch.
     """
     oA, oe, ocol = ow, ow + P * P, ow + P * P + P
     for a in range(P):
@@ -458,7 +461,14 @@ def _diag_inverse(w, on, P, var, se, ow):
             for c in range(P):
                 se[c] = math.inf
             return
-        se[a] = math.sqrt(max(w[ocol + a] * var, 0.0))
+        v = w[ocol + a] * var
+        if ob >= 0:
+            sw = 0.0
+            for r in range(P):
+                for c in range(P):
+                    sw += w[ocol + r] * w[ob + r * P + c] * w[ocol + c]
+            v = max(v, sw)
+        se[a] = math.sqrt(max(v, 0.0))
 
 
 # ------------------------------------------------------------------ the state arenas
@@ -479,12 +489,13 @@ FLOAT_ARRAYS = (
     "g_med", "g_sigma", "g_theta", "g_limit", "theta", "se", "value", "rel", "gamma",
     "zeta", "g_par", "alpha_tab", "omega", "power", "noise_gram", "fscalars", "w_q",
     "w_gv", "w_xb", "w_xf", "w_tv", "w_th", "w_ss", "w_v", "w_thp", "w_trig", "w_med",
-    "w_solve", "out",
+    "w_solve", "out", "blk_G", "T_G", "blk_gate", "T_gate",
 )  # fmt: skip
 # the int scalars, in order
 INT_SCALARS = (
     "d", "n_switch", "min_samples", "f_nsq", "b_nsq", "f_csq", "b_csq", "n_groups",
     "n_rows", "n_sq", "n_cols", "gate_on", "gate_S", "gate_lag", "gate_min", "top1",
+    "blk_L",
 )  # fmt: skip
 FLOAT_SCALARS = ("half_dt", "rtol", "dt", "c2")
 
@@ -638,6 +649,10 @@ def _process(ys, us, active, mode, every, diag, f_ring, b_ring, ia, fa, il, fl, 
     o_w_solve = fl[36, 0]
     o_out = fl[37, 0]
     s_w_solve = fl[36, 1]
+    o_blk_G = fl[38, 0]
+    o_T_G = fl[39, 0]
+    o_blk_gate = fl[40, 0]
+    o_T_gate = fl[41, 0]
     xb = fa[o_xb : o_xb + s_xb]
     xf = fa[o_xf : o_xf + s_xf]
     d, n_switch, min_samples = ia[o_sc + 0], ia[o_sc + 1], ia[o_sc + 2]
@@ -650,6 +665,7 @@ def _process(ys, us, active, mode, every, diag, f_ring, b_ring, ia, fa, il, fl, 
         ia[o_sc + 14],
         ia[o_sc + 15],
     )
+    blk_L = ia[o_sc + 16]
     half_dt, rtol, dt, c2 = fa[o_fsc + 0], fa[o_fsc + 1], fa[o_fsc + 2], fa[o_fsc + 3]
     P = n_groups - 1
     E = n_sq * n_cols
@@ -659,6 +675,9 @@ def _process(ys, us, active, mode, every, diag, f_ring, b_ring, ia, fa, il, fl, 
     mG = M * (M + 1) // 2
     n_pairs = n_groups * (n_groups + 1) // 2
     width = n_groups * E
+    mc = P * n_groups  # the entries (p >= 1, q) of a block's gate Gram (its score's)
+    mTc = mc * (mc + 1) // 2
+    mTG = mG * (mG + 1) // 2
     n_steps = ys.shape[0]
     for kk in range(n_steps):
         if mode == 0:
@@ -672,6 +691,9 @@ def _process(ys, us, active, mode, every, diag, f_ring, b_ring, ia, fa, il, fl, 
         y = ys[kk]
         u = us[kk]
         n = ia[o_n_arr + i]
+        if n > 0 and n % blk_L == 0:  # a block of the standard errors' scores ends
+            _fold_blocks(fa, i, P, n_groups, mG, mc, o_blk_G, o_T_G, o_blk_gate, o_T_gate,
+                         gate_on)  # fmt: skip
         # 1. the held samples and the model functions
         if not math.isfinite(y):
             ia[o_n_missing + i] += 1
@@ -768,6 +790,14 @@ def _process(ys, us, active, mode, every, diag, f_ring, b_ring, ia, fa, il, fl, 
                 for b2 in range(b1, M):
                     fa[oG + a] += vb * fa[o_v + b2]
                     a += 1
+            if P == 1:  # the block's G too (the quartic's standard error)
+                ob = o_blk_G + i * mG
+                a = 0
+                for b1 in range(M):
+                    vb = fa[o_v + b1]
+                    for b2 in range(b1, M):
+                        fa[ob + a] += vb * fa[o_v + b2]
+                        a += 1
         # 6. the switch gate (:mod:`.gate`)
         if gate_on:
             if refresh:
@@ -818,6 +848,7 @@ def _process(ys, us, active, mode, every, diag, f_ring, b_ring, ia, fa, il, fl, 
                         for e in range(E):
                             acc += fa[po + p * E + e] * fa[po + r * E + e]
                         fa[o_g_acc + i * n_pairs + a] += acc
+                        fa[o_blk_gate + i * n_pairs + a] += acc
                         a += 1
                 ia[o_g_nacc + i] += 1
             for p in range(n_groups):
@@ -843,6 +874,8 @@ def _process(ys, us, active, mode, every, diag, f_ring, b_ring, ia, fa, il, fl, 
             ia[o_gated + i] = 1 if ready else 0
             if ready:
                 oa = o_g_acc + i * n_pairs
+                ob = o_blk_gate + i * n_pairs
+                ot = o_T_gate + i * mTc
                 _gate_solve(
                     fa[oa : oa + n_pairs],
                     ia[o_g_nacc + i],
@@ -851,6 +884,8 @@ def _process(ys, us, active, mode, every, diag, f_ring, b_ring, ia, fa, il, fl, 
                     fa[o_th : o_th + P],
                     fa[o_ss : o_ss + P],
                     fa[o_w_solve : o_w_solve + s_w_solve],
+                    fa[ob : ob + n_pairs],
+                    fa[ot : ot + mTc],
                 )
             elif P == 1:
                 g0, g1, g2, g3, g4, g5 = (
@@ -870,6 +905,22 @@ def _process(ys, us, active, mode, every, diag, f_ring, b_ring, ia, fa, il, fl, 
                     normal = g3 + x * (4 * g4 + 4 * x * g5)
                     if normal != 0:
                         var = (f / n_eq) / normal
+                        # the blocks' scores m'^T G_b m (m = (1, x, x^2)), their sum of
+                        # squares over the normal squared: the sandwich variance
+                        w1, w2, w3, w4, w5 = 1.0, 2.0 * x, x, 3.0 * x * x, 2.0 * x * x * x
+                        ob = o_blk_G + i * mG
+                        s_cur = (w1 * fa[ob + 1] + w2 * fa[ob + 2] + w3 * fa[ob + 3]
+                                 + w4 * fa[ob + 4] + w5 * fa[ob + 5])  # fmt: skip
+                        ot = o_T_G + i * mTG
+                        wv = (0.0, w1, w2, w3, w4, w5)
+                        bsum = s_cur * s_cur
+                        a = 0
+                        for e1 in range(6):
+                            for e2 in range(e1, 6):
+                                term = wv[e1] * wv[e2] * fa[ot + a]
+                                bsum += term if e1 == e2 else 2.0 * term
+                                a += 1
+                        var = max(var, bsum / (normal * normal))
                         if math.isfinite(var):
                             fa[o_ss + 0] = math.sqrt(max(var, 0.0))
             else:
@@ -943,10 +994,59 @@ def _process(ys, us, active, mode, every, diag, f_ring, b_ring, ia, fa, il, fl, 
 
 
 @njit(cache=True)
-def _gate_solve(acc, n_acc, n_groups, E, th, ss, w):
+def _fold_blocks(fa, i, P, ng, mG, mc, o_blk_G, o_T_G, o_blk_gate, o_T_gate, gate_on):
+    """Close stream ``i``'s block (``blk_L`` samples) for the sandwich standard errors.
+
+    The equations of nearby samples share noise (each filters a whole support), so the
+    least squares' standard errors, which take them as independent, are too small.
+    Sums over blocks much longer than a support are nearly independent: the sum over
+    blocks of the products of the blocks' scores estimates the scores' covariance
+    (batch means). A score is linear (the gate: ``C_b[p, :] (1, theta)``) or cubic (one
+    unknown's quartic: ``m'^T G_b m``) in the block's Gram, so the products of the
+    Gram's entries are summed here and the score is formed at the solve, at the final
+    ``theta``: ``T_G += G_b G_b^T`` (``P = 1``), ``T_gate += c c^T`` with
+    ``c = (C_b[p, q])_{p >= 1, q}``; the block's Grams are then zeroed.
+    """
+    if P == 1:
+        ob = o_blk_G + i * mG
+        ot = o_T_G + i * (mG * (mG + 1) // 2)
+        a = 0
+        for e1 in range(mG):
+            for e2 in range(e1, mG):
+                fa[ot + a] += fa[ob + e1] * fa[ob + e2]
+                a += 1
+        for e in range(mG):
+            fa[ob + e] = 0.0
+    if gate_on:
+        n_pairs = ng * (ng + 1) // 2
+        ob = o_blk_gate + i * n_pairs
+        ot = o_T_gate + i * (mc * (mc + 1) // 2)
+        a = 0
+        for e1 in range(mc):
+            v1 = fa[ob + _upper(ng, e1 // ng + 1, e1 % ng)]
+            for e2 in range(e1, mc):
+                fa[ot + a] += v1 * fa[ob + _upper(ng, e2 // ng + 1, e2 % ng)]
+                a += 1
+        for e in range(n_pairs):
+            fa[ob + e] = 0.0
+
+
+@njit(cache=True, inline="always")
+def _upper(m, p, q):
+    """The index of entry ``(p, q)`` of a symmetric ``(m, m)`` matrix's upper triangle."""
+    if p > q:
+        p, q = q, p
+    return p * m - p * (p - 1) // 2 + q - p
+
+
+@njit(cache=True)
+def _gate_solve(acc, n_acc, n_groups, E, th, ss, w, blk, T):
     """The least squares of the accepted windows: ``A_pq theta_q = -A_p0`` (``p, q >= 1``).
 
-    ``w``: the small solvers' workspace (several unknowns).
+    The standard errors: the larger of the least squares' (the equations independent)
+    and the sandwich ``A_11^-1 B A_11^-1`` (:func:`_fold_blocks`: ``B`` the sum of the
+    blocks' score products, the current block ``blk`` (an upper triangle like ``acc``)
+    included). ``w``: the small solvers' workspace.
     """
     P = n_groups - 1
     n_eq = max(n_acc * E - P, 1)
@@ -959,7 +1059,9 @@ def _gate_solve(acc, n_acc, n_groups, E, th, ss, w):
         x = -a01 / a11
         rss = max(a00 + x * (2.0 * a01 + x * a11), 0.0)
         th[0] = x
-        ss[0] = math.sqrt(rss / n_eq / a11)
+        s_cur = blk[1] + x * blk[2]  # the current block's score (A_10 + A_11 x)
+        b = s_cur * s_cur + T[0] + x * (2.0 * T[1] + x * T[2])
+        ss[0] = math.sqrt(max(rss / n_eq / a11, b / (a11 * a11)))
         return
     # the workspace: A (n_groups, n_groups); A_11 twice (solved, inverted); b; x; scratch
     ng = n_groups
@@ -987,7 +1089,33 @@ def _gate_solve(acc, n_acc, n_groups, E, th, ss, w):
         rss += 2.0 * x * w[oA + p + 1]
         for r in range(P):
             rss += x * w[oA + (p + 1) * ng + r + 1] * w[ox + r]
-    _diag_inverse(w, o11c, P, max(rss, 0.0) / n_eq, ss, otail)
+    # B = sum over blocks of s_b s_b^T, s_b[p] = sum_q C_b[p, q] (1, theta)_q
+    mc = P * ng
+    oB = otail
+    oc = oB + P * P
+    oscr = oc + ng * ng
+    _expand(blk, ng, w, oc)  # the current block's Gram, (ng, ng)
+    for p in range(P):
+        sp = w[oc + (p + 1) * ng]
+        for q in range(P):
+            sp += w[oc + (p + 1) * ng + q + 1] * w[ox + q]
+        w[oscr + p] = sp
+    for p in range(P):
+        for r in range(P):
+            w[oB + p * P + r] = w[oscr + p] * w[oscr + r]
+    a = 0
+    for e1 in range(mc):
+        p1, q1 = e1 // ng, e1 % ng
+        t1 = 1.0 if q1 == 0 else w[ox + q1 - 1]
+        for e2 in range(e1, mc):
+            p2, q2 = e2 // ng, e2 % ng
+            t2 = 1.0 if q2 == 0 else w[ox + q2 - 1]
+            v = t1 * t2 * T[a]
+            w[oB + p1 * P + p2] += v
+            if e1 != e2:
+                w[oB + p2 * P + p1] += v
+            a += 1
+    _diag_inverse(w, o11c, P, max(rss, 0.0) / n_eq, ss, oscr, oB)
 
 
 # ------------------------------------------------------------------ drivers

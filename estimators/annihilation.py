@@ -64,6 +64,10 @@ from .model import ModelDescription
 from .modulating import ModulatingFunction, SmoothStep
 
 NOISE_CALIBRATION = 16  # supports of white noise behind the gate's noise Gram
+# Supports per block of the standard errors' batch means (_kernels._fold_blocks): the
+# equations of samples a support apart share no noise, so blocks of several supports
+# are nearly independent.
+BLOCK_SUPPORTS = 2
 
 
 class EstimatorInputError(ValueError):
@@ -106,7 +110,9 @@ class Estimate(NamedTuple):
         params: Estimated unknowns ``{name: value}`` (NaN before any information).
         identifiable: Whether the accumulated equations pin the unknowns down (relative
             standard error below ``identifiable_rtol``).
-        rel_stderr: Relative standard error of each unknown from the least squares.
+        rel_stderr: Relative standard error of each unknown: the larger of the least
+            squares' (equations taken as independent) and the sandwich over blocks of
+            :data:`BLOCK_SUPPORTS` supports (nearby equations share noise).
         gamma: ``||P(theta_hat, t)||_F`` over the square pencil's rows at the last
             sample: zero when no switch lies in the window (the loss of identifiability
             of ``zeta``, cf. eq. 25).
@@ -514,6 +520,7 @@ class AnnihilationEstimator:
             "n_groups": ng, "n_rows": len(d.rows), "n_sq": d.n_square, "n_cols": d.n_cols,
             "gate_on": int(gate is not None), "gate_S": S, "gate_lag": lag,
             "gate_min": gate.min_accepted if gate else 1, "top1": d.top + 1,
+            "blk_L": BLOCK_SUPPORTS * math.ceil(self.config.support / self.dt - 1e-9),
         }  # fmt: skip
         ints = {
             "n": zn, "n_missing": zn, "g_nacc": zn, "g_last": zn, "g_ntail": zn,
@@ -552,6 +559,10 @@ class AnnihilationEstimator:
             "w_v": np.zeros(m), "w_thp": np.zeros(P), "w_trig": np.zeros(2 * len(omegas) + 1),
             "w_med": np.zeros(K.NOISE_SUPPORTS), "w_solve": np.zeros(K.workspace_size(ng)),
             "out": np.zeros((N, 2 * P + 6)),
+            "blk_G": np.zeros((N, m * (m + 1) // 2)),
+            "T_G": np.zeros((N, (m * (m + 1) // 2) * (m * (m + 1) // 2 + 1) // 2 if P == 1 else 1)),
+            "blk_gate": np.zeros((N, ng * (ng + 1) // 2)),
+            "T_gate": np.zeros((N, P * ng * (P * ng + 1) // 2)),
         }  # fmt: skip
         self._I, self._LI, self._iv = K.arena(ints, K.INT_ARRAYS, np.int64)
         self._F, self._LF, self._fv = K.arena(floats, K.FLOAT_ARRAYS, np.float64)
@@ -603,7 +614,7 @@ class AnnihilationEstimator:
             iv[name][m] = 0
         iv["g_last"][m] = K.FAR
         for name in ("last_u", "G", "g_acc", "g_pend", "g_tail", "g_block", "g_med",
-                     "g_theta"):  # fmt: skip
+                     "g_theta", "blk_G", "T_G", "blk_gate", "T_gate"):  # fmt: skip
             fv[name][m] = 0.0
         self._f_ring[m] = 0.0
         self._b_ring[m] = 0.0

@@ -123,3 +123,34 @@ def test_bad_gate_values_are_refused(value):
 def test_bad_gate_arguments(kwargs, match):
     with pytest.raises(ValueError, match=match):
         SwitchGate(2, 6, 40, np.eye(2), **kwargs)
+
+
+def _pendulum_input(t):
+    return 0.12 * math.sin(0.2 * t) * math.cos(0.1 * t)
+
+
+CALIBRATION = {
+    # model: (env id, reset options, input, duration [s], truth, unknown)
+    "thermostat": ("impulsive/Thermostat-v0", None, None, 60.0, 1.3, "a"),
+    "friction-pendulum": (
+        "impulsive/FrictionPendulum-v0", {"y0": 0.5}, _pendulum_input, 60.0, 0.2, "a0",
+    ),
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("model", list(CALIBRATION))
+def test_standard_errors_match_the_spread_over_noise_draws(model):
+    """rms(error / stderr) near 1: the sandwich over blocks (the least squares alone,
+    taking the overlapping windows' equations as independent, gave 4.1 and 3.4)."""
+    env_id, options, fn, duration, truth, name = CALIBRATION[model]
+    rec = rollout(env_id, duration, seed=0, options=options, input_fn=fn, dt=DT)
+    est = make_estimator(model, DT)
+    z = []
+    for seed in range(24):
+        noise = relative_noise(np.random.default_rng(100 + seed), rec.y_true, 0.03, "gaussian")
+        est.reset()
+        u = rec.u if est.model.uses_input else None
+        final = est.run(rec.t, rec.y_true + noise, u, every=len(rec.t)).final
+        z.append((final.params[name] / truth - 1) / final.rel_stderr[name])
+    rms = float(np.sqrt(np.mean(np.square(z))))
+    assert 0.6 < rms < 1.6, rms

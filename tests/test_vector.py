@@ -27,10 +27,10 @@ RANDOMIZE = {
 
 # about 3 % of each plant's output amplitude
 NOISE = {
-    "impulsive/Thermostat-v0": 0.1,
+    "impulsive/Thermostat-v0": 0.03,
     "impulsive/BouncingBall-v0": 0.03,
     "impulsive/RockingBlock-v0": 0.003,
-    "impulsive/FrictionPendulum-v0": 0.02,
+    "impulsive/FrictionPendulum-v0": 0.005,
 }
 
 
