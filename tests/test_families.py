@@ -1,0 +1,112 @@
+"""The scenario families of benchmarks/bench_families.py: draws, windows and metrics."""
+
+import math
+import pickle
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+import bench_families as bf
+
+from impulsive_gym.estimators.filters import FilterDesignError
+from impulsive_gym.estimators.presets import DESIGN, MODELS, design, model_description
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_draw_is_deterministic(model):
+    one = bf.draw(model, bf.family_rng(model, 7, 0))
+    two = bf.draw(model, bf.family_rng(model, 7, 0))
+    assert pickle.dumps(one) == pickle.dumps(two)
+    other = bf.draw(model, bf.family_rng(model, 7, 1))
+    assert pickle.dumps(one) != pickle.dumps(other)
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_drawn_scenarios_have_switches_and_a_valid_dwell_bound(model):
+    for index in range(4):
+        sc = bf.draw(model, bf.family_rng(model, 7, index))
+        assert len(sc.switch_times) >= 2
+        gaps = np.diff(sc.switch_times)
+        assert gaps.min() > 0
+        assert sc.dwell <= gaps.min()
+        assert sc.dwell == pytest.approx(bf.MARGIN * gaps.min())
+        assert sc.t[0] < sc.switch_times[0] and sc.switch_times[-1] < sc.t[-1]
+        assert len(sc.t) == len(sc.y) == len(sc.y_clean) == len(sc.u)
+        assert np.allclose(np.diff(sc.t), sc.dt)
+        assert sc.noise_std > 0 and sc.noise in bf.NOISE_KINDS
+        support = design(model_description(model).order, sc.dt, sc.dwell, *DESIGN[model]).support
+        assert support < sc.dwell and sc.t[-1] - sc.t[0] > 2 * support
+
+
+def test_window_by_hand():
+    s = np.array([1.0, 2.0, 3.0, 3.5, 3.55])  # the last gap, 0.05 s, is < 0.1 x the longest
+    # starts at 0, ends 30 % of the way from 3.5 s to the next switch 3.55 s
+    assert bf._window(s, 10.0, 10, 0.01, np.array([0.9, 0.0, 0.9, 0.0])) == (0, 351)
+    # near both ends: 2 samples + a quarter of the least gap (0.5 s) before and after
+    first, last = bf._window(s, 10.0, 10, 0.01, np.array([0.1, 1.0, 0.1, 0.0]))
+    assert (first, last) == (87, 352)  # 1 - 0.125 s, 3.5 + 0.02 s
+    assert bf._window(s, 10.0, 2, 0.01, np.array([0.9, 0.0, 0.9, 1.0]))[1] == 290  # 2 + 0.9
+    with pytest.raises(bf._Redraw):
+        bf._window(np.array([1.0]), 10.0, 10, 0.01, np.zeros(4))
+    with pytest.raises(bf._Redraw):  # the second switch lies after the usable part
+        bf._window(s, 1.5, 10, 0.01, np.zeros(4))
+
+
+def test_excitation_by_hand():
+    assert bf.Excitation()(3.0) == 0.0
+    assert bf.Excitation("sine", 2.0, 0.25)(1.0) == pytest.approx(2.0)
+    prbs = bf.Excitation("prbs", 0.5, 2.0, bits=(1, 0, 0))
+    assert [prbs(t) for t in (0.1, 0.6, 1.2, 1.6)] == [0.5, -0.5, -0.5, 0.5]
+    chirp = bf.Excitation("chirp", 1.0, 1.0, 3.0, sweep=2.0)
+    # cycles at the end of the sweep: f0 T + (f1 - f0) T / 2 = 2 + 2 = 4, then 3 Hz
+    assert chirp(2.0 + 1 / 12) == pytest.approx(math.sin(2 * math.pi * 4.25))
+
+
+def test_metrics_by_hand():
+    hits, false, errors = bf.match(np.array([1.0, 2.0, 3.0]), np.array([1.01, 2.5, 2.98, 5.0]), 0.1)
+    assert (hits, false) == (2, 2)
+    assert errors == pytest.approx([0.01, 0.02])
+    assert bf.rms([3.0, 4.0, math.nan]) == pytest.approx(math.sqrt(12.5))
+    assert math.isnan(bf.rms([math.nan]))
+    assert bf.normalised(1.2, 1.0, 0.1) == pytest.approx(2.0)
+    assert math.isnan(bf.normalised(1.2, 1.0, 0.0))
+    assert math.isnan(bf.normalised(1.2, 1.0, math.nan))
+
+
+def test_two_records_give_every_column():
+    results = bf.run(["thermostat"], 2, seed=2, workers=1)
+    assert [r["index"] for r in results] == [0, 1]
+    assert not any("failure" in r or "skipped" in r for r in results), results
+    text = bf.tables(results, ["thermostat"])
+    plant, params = text.split("\n\n")[:2]
+    for table, columns in ((plant, bf.PLANT_COLUMNS), (params, bf.PARAM_COLUMNS)):
+        header, _, *rows = table.splitlines()
+        assert header == "| " + " | ".join(columns) + " |"
+        assert rows and all(row.count("|") == len(columns) + 1 for row in rows)
+    row = plant.splitlines()[2].split("|")[1:-1]
+    assert row[0].strip() == "thermostat" and row[1].strip() == "2"
+    assert all(cell.strip() for cell in row), row
+    ok = [c for c in bf.PLANT_COLUMNS if "status ok" in c]  # "-" if no record is ok
+    numbers = [
+        cell for c, cell in zip(bf.PLANT_COLUMNS[4:19], row[4:19], strict=True) if c not in ok
+    ]
+    assert all(cell.strip() != "-" for cell in numbers), row
+
+
+def test_page_head_names_the_run():
+    head = bf.page_head("python benchmarks/bench_families.py --quick")
+    assert head.startswith("# Identification on scenario families")
+    for key in ("- command: `python benchmarks/bench_families.py --quick`", "- date:", "- commit:"):
+        assert key in head
+    assert "- machine:" in head and "cores" in head
+
+
+def test_filter_support_is_the_design_s():
+    assert bf.filter_support("thermostat", 0.01, 1.0) == design(2, 0.01, 1.0).support
+    assert bf.filter_support("thermostat", 0.01, 1.0) < 1.0
+    assert math.isnan(bf.filter_support("thermostat", 0.05, 0.2))
+    with pytest.raises(FilterDesignError):
+        design(2, 0.05, 0.2)
