@@ -14,7 +14,8 @@ Per sample and stream (seed notation, :mod:`.annihilation`):
 2. the signals ``alpha_j^{(m)} g_l`` during the modulating rise (``alpha`` tabulated
    per sample index), and the basis ``g_l, g_l cos(w t), g_l sin(w t)`` throughout;
 3. one sample of the B-spline filter banks (:func:`bank_advance`, eq. 22-24: running
-   trapezoid box sums, each followed by its comb at the read, :func:`bank_tap`);
+   box sums of 4th-order increments, each followed by its comb at the read,
+   :func:`bank_tap`);
 4. the pencil ``Q_p[r, j]`` (eq. 14, 26-27) as weighted sums of taps (the reversed
    Leibniz rule's weights, per stream: its known constants enter them);
 5. the ``2 x 2`` minors of the square pencil in the monomials ``theta_p theta_q``
@@ -104,24 +105,45 @@ _COMB = np.array(
 )
 
 
+INCREMENT_REACH = 3  # samples before its own that an increment reads (_increment)
+
+
 def bank_depth(order: int, d: int, max_offset: int) -> int:
     """Ring depth of a bank of ``order`` boxes of ``d`` samples read ``max_offset`` back.
 
     A power of two, so that the ring index ``n mod depth`` is ``n & (depth - 1)``.
     """
-    need = max(max_offset + order * d, d + 1) + 1
+    need = max(max_offset + order * d, d + INCREMENT_REACH + 1) + 1
     return 1 << (need - 1).bit_length()
+
+
+@njit(cache=True, inline="always")
+def _increment(ring, j, c, m, mask, half_dt):
+    """``int_{t_{m-1}}^{t_m} z_j`` of stage ``j``, channel ``c`` (:func:`bank_advance`).
+
+    0 for ``m <= 0``, the trapezoid for ``m = 1, 2``, then the 4th-order Adams-Moulton
+    rule ``dt / 24 (9 z_m + 19 z_{m-1} - 5 z_{m-2} + z_{m-3})`` (the cubic through the
+    last 4 samples, exact for cubics).
+    """
+    if m <= 0:
+        return 0.0
+    z0 = ring[j, c, m & mask]
+    z1 = ring[j, c, (m - 1) & mask]
+    if m < 3:
+        return (z0 + z1) * half_dt
+    z2 = ring[j, c, (m - 2) & mask]
+    z3 = ring[j, c, (m - 3) & mask]
+    return (9.0 * z0 + 19.0 * z1 - 5.0 * z2 + z3) * (half_dt / 12.0)
 
 
 @njit(cache=True, inline="always")
 def bank_advance(ring, n, x, d, half_dt):
     r"""One sample ``n`` of every channel of a B-spline bank (:mod:`.filters`, eq. 22-24).
 
-    Stage 0 holds the input ``x``, stage ``s + 1`` the running trapezoid integral of
-    stage ``s`` over the last ``d`` samples:
-    ``b_n = b_{n-1} + (inc_n - inc_{n-d})``, ``inc_m = (z_m + z_{m-1}) dt / 2`` with
-    ``inc_0 = 0`` (the signal is zero before ``t = 0`` and may jump there) and
-    ``inc_{m < 0} = 0``.
+    Stage 0 holds the input ``x``, stage ``s + 1`` the running integral of stage ``s``
+    over the last ``d`` samples: ``b_n = b_{n-1} + (inc_n - inc_{n-d})``, ``inc_m`` the
+    integral over ``[t_{m-1}, t_m]`` by the 4th-order rule of :func:`_increment`
+    (``inc_{m <= 0} = 0``: the signal is zero before ``t = 0`` and may jump there).
 
     Args:
         ring: One stream's rings, ``(order + 1, C, depth)``, index ``n mod depth``
@@ -135,18 +157,12 @@ def bank_advance(ring, n, x, d, half_dt):
     mask = depth - 1
     i = n & mask
     i1 = (n - 1) & mask
-    idd = (n - d) & mask
-    idd1 = (n - d - 1) & mask
-    started = n > 0
-    old_ok = n > d
     for c in range(n_ch):
-        z = x[c]
-        ring[0, c, i] = z
+        ring[0, c, i] = x[c]
         for j in range(n_stages - 1):
-            inc = (z + ring[j, c, i1]) * half_dt if started else 0.0
-            old = (ring[j, c, idd] + ring[j, c, idd1]) * half_dt if old_ok else 0.0
-            z = ring[j + 1, c, i1] + (inc - old)
-            ring[j + 1, c, i] = z
+            inc = _increment(ring, j, c, n, mask, half_dt)
+            old = _increment(ring, j, c, n - d, mask, half_dt)
+            ring[j + 1, c, i] = ring[j + 1, c, i1] + (inc - old)
 
 
 @njit(cache=True, inline="always")

@@ -263,8 +263,10 @@ class _Design:
         funcs = sorted({b for c in coeffs.values() for b in c}, key=repr)
         self.basis = [(label, b) for label in labels for b in funcs]
         self.basis_coeffs = coeffs
-        window = config.filt.order * d + max(self.offsets)
-        self.n_switch = math.ceil(rise / dt) + window + 2
+        # what a tap reads back: the boxes' samples, each box's increments reading
+        # K.INCREMENT_REACH samples before theirs (_kernels._increment), the rows' delays
+        reach = config.filt.order * (d + K.INCREMENT_REACH - 1) + max(self.offsets)
+        self.n_switch = math.ceil(rise / dt) + reach + 2
         # the structure of the combinations (weights of a reference known set)
         full = self._term_combos({name: 1.0 for name in self.known_names})
         f_struct, f_taps, f_nsq, f_csq = self._tables(full, "full")

@@ -22,16 +22,20 @@ supported on ``[\tau, \tau + N T]``. Its derivatives are
 the exact comb ``sum_m (-1)^m C(N, m) delta(t - tau - m T)`` for ``k = N``.
 
 Discretisation (``T = D dt``, ``tau = L dt`` with integers ``D, L``). Each box is a
-running trapezoid integral over the last ``D`` samples, realised as a running sum
-interleaved with its own comb:
+running integral over the last ``D`` samples, realised as a running sum interleaved
+with its own comb:
 
 .. math::
 
-    d_n = \tfrac{dt}{2} (x_n + x_{n-1}),\ d_0 = 0, \qquad
+    d_n = \tfrac{dt}{24} (9 x_n + 19 x_{n-1} - 5 x_{n-2} + x_{n-3}),\ d_0 = 0, \qquad
     b_n = b_{n-1} + (d_n - d_{n-D}),
 
-so that ``b_n = \int_{t_n - T}^{t_n} x`` by the trapezoid rule, the first sample
-weighted 1/2 (the signal jumps at ``t = 0``): the error is ``O(dt^2)``. The combs
+so that ``b_n = \int_{t_n - T}^{t_n} x`` by the 4th-order Adams-Moulton rule (the
+cubic through the last four samples; the trapezoid ``dt (x_n + x_{n-1}) / 2`` for
+``n = 1, 2``, the first sample weighted 1/2 since the signal jumps at ``t = 0``): the
+error is ``O(dt^4)`` where ``x`` is smooth (the trapezoid's ``O(dt^2)`` biases the
+estimates where a knot spans few samples), and each box reads 2 samples before its
+``D``. The combs
 ``c_n = x_n - x_{n-D}`` come after the boxes, where the signal is continuous, so they are
 exact; the delay is a shift by ``L`` samples. (Cascading ``N`` pure integrators first and
 the combs after, the classic CIC order, drifts in float64; the interleaved running sum

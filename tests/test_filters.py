@@ -20,7 +20,7 @@ def laplace(filt, s, k):
 
 
 @pytest.mark.parametrize("order", [2, 3, 4])
-def test_batch_matches_the_exact_convolution_of_a_sinusoid_to_order_dt2(order):
+def test_batch_matches_the_exact_convolution_of_a_sinusoid_to_order_dt4(order):
     omega, c = 2.3, 0.7
     filt = BSplineFilter(order, 0.25, delay=0.1)
     errors = []
@@ -36,8 +36,8 @@ def test_batch_matches_the_exact_convolution_of_a_sinusoid_to_order_dt2(order):
             scale = np.max(np.abs(exact[late]))
             err = max(err, np.max(np.abs(out[k][late] - exact[late])) / scale)
         errors.append(err)
-    assert errors[0] < 2e-3
-    assert 3.0 < errors[0] / errors[1] < 5.0  # second order in dt
+    assert errors[0] < 1e-6
+    assert 12.0 < errors[0] / errors[1] < 20.0  # fourth order in dt
 
 
 def test_first_sample_weight_one_half_gives_second_order_after_a_jump():
@@ -104,7 +104,8 @@ def test_ten_million_samples_do_not_drift_from_the_discrete_convolution():
     t = np.arange(n) * dt
     x = np.sin(2 * math.pi * 0.37 * t) + 0.3 * np.cos(2 * math.pi * 1.9 * t)
     out = bspline_bank(x, dt, filt, [0, 2])
-    box = dt * np.r_[0.5, np.ones(d - 1), 0.5]
+    # a box: d increments, each the 4th-order Adams-Moulton rule of the last 4 samples
+    box = np.convolve(np.ones(d), dt / 24 * np.array([9.0, 19.0, -5.0, 1.0]))
     taps0 = np.convolve(np.convolve(box, box), box)
     comb = np.r_[1.0, np.zeros(d - 1), -1.0]
     taps2 = np.convolve(np.convolve(box, comb), comb)
