@@ -626,6 +626,7 @@ def _evaluate(task: tuple[str, int, int]) -> dict[str, Any]:
     out["same"] = res.params == res.params_stage1
     out["bad"] = sorted(k for k, v in res.params.items() if not (0 < v < math.inf))
     out["status"] = getattr(res, "status", None)
+    out["reason"] = getattr(res, "reason", "")
     return out
 
 
