@@ -459,6 +459,9 @@ def minors_solve(Gu, monos, lin_index, n_eq, theta, se, w):
     _diag_inverse(w, oH, P, f / n_eq, se, otail)
 
 
+RANK_TOL = 1e-9  # least pivot of a unit-diagonal normal matrix that is not singular
+
+
 @njit(cache=True)
 def _diag_inverse(w, on, P, var, se, ow, ob=-1):
     """``se_a = sqrt(max((N^-1)_aa var, 0))``, ``N`` ``(P, P)`` at ``w[on:]``; inf if singular.
@@ -467,6 +470,23 @@ def _diag_inverse(w, on, P, var, se, ow, ob=-1):
     ``(P, P)`` at ``w[ob:]``. ``w[ow : ow + P P + 2 P]`` is scratch.
     """
     oA, oe, ocol = ow, ow + P * P, ow + P * P + P
+    # N scaled to a unit diagonal: a pivot of its elimination below RANK_TOL is a rank
+    # deficiency (e.g. the ball's input constant over every window used: g and 1/m
+    # enter alike), which rounding would otherwise turn into a zero standard error
+    for r in range(P):
+        for c in range(P):
+            den = math.sqrt(abs(w[on + r * P + r] * w[on + c * P + c]))
+            w[oA + r * P + c] = w[on + r * P + c] / den if den > 0 else 0.0
+    for c in range(P):
+        piv = w[oA + c * P + c]
+        if not piv > RANK_TOL:
+            for k in range(P):
+                se[k] = math.inf
+            return
+        for r in range(c + 1, P):
+            f = w[oA + r * P + c] / piv
+            for j in range(c, P):
+                w[oA + r * P + j] -= f * w[oA + c * P + j]
     for a in range(P):
         for r in range(P):
             w[oe + r] = 0.0

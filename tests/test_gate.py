@@ -154,3 +154,16 @@ def test_standard_errors_match_the_spread_over_noise_draws(model):
         z.append((final.params[name] / truth - 1) / final.rel_stderr[name])
     rms = float(np.sqrt(np.mean(np.square(z))))
     assert 0.6 < rms < 1.6, rms
+
+
+def test_a_constant_force_leaves_g_and_m_unidentifiable_not_exact():
+    """Reproduction: a PRBS force constant over every accepted window made the gate's
+    normal matrix singular; rounding gave g = 13.6, m = 0.6 with zero standard errors."""
+    rec = rollout("impulsive/BouncingBall-v0", 9.0, seed=0, options={"y0": 10.0}, dt=DT,
+                  input_fn=lambda t: 1.5)  # fmt: skip
+    noise = relative_noise(np.random.default_rng(0), rec.y_true, 0.01, "gaussian")
+    est = make_estimator("bouncing-ball", DT, with_input=True)
+    final = est.run(rec.t, rec.y_true + noise, rec.u).final
+    assert final.gated
+    assert not final.identifiable
+    assert all(r == math.inf for r in final.rel_stderr.values())
