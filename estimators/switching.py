@@ -17,14 +17,24 @@ zero on windows without a switch and a copy of the kernel, scaled by the impulse
 wherever a switch lies in the window (eq. 14 with ``alpha = 1``). A matched filter,
 ``m(tau) = sum_i r_i h(t_i - tau)``, peaks at each switch (the kernel's autocorrelation
 is symmetric); its noise std follows from the noise std of ``y`` and the composite
-kernel (the residual's linear response to one sample of ``y``, correlated with ``h``).
-A switch is declared where ``|m| / std(m)`` exceeds the threshold and is the largest
-within half a support ``w`` (the kernel's autocorrelation has no side lobes, so two
-switches half a support apart are still told apart); the instant is timed to
-sub-sample precision by a parabola through the three samples around the peak. Windows
-reaching before the first sample are left out, and at the end of a record
+kernel (the residual's linear response ``K`` to one sample of ``y``, measured at the
+start on a sample whose box increments are all of the steady 4-point rule,
+correlated with ``h``). A switch is declared where ``|m| / std(m)`` exceeds the
+threshold and is the largest within half a support ``w`` (the kernel's
+autocorrelation has no side lobes, so two switches half a support apart are still
+told apart) and a peak: ``|m|`` falls by :data:`PEAK_DROP` of itself within ``w`` on
+each side (a coefficient slightly off leaves a constant residual on noise-free data, a
+score of thousands of floor stds whose rounding wiggles are no switches); the instant
+is timed to sub-sample precision by a parabola through the three samples around the
+peak. Windows reading a sample before the first (the boxes' samples and the 3 each
+increment reads before its own) are left out, and at the end of a record
 (:meth:`StreamDetector.finish`) the matched filter uses the part of ``h`` inside the
-record, so switches close to either end are still seen. On a stream an instant is
+record, so switches close to either end are still seen: such a cut template's score is
+divided by the noise std of its own taps (the residual's noise is correlated: the white
+noise scaling was off by a factor 0.5-1.15 there), so that the threshold means the same
+at every position, and its peak is timed on the white-scaled score (:func:`_scores`).
+Near the end the cut template is a weak test, and :mod:`.missed` decides that span
+again by the stage-2 fit. On a stream an instant is
 decided once its window has passed: positions are decided in blocks of ``w``, the block
 ``[j, j + w)`` once ``j + L + 2 w`` samples are in (``L`` the support in samples).
 
@@ -70,7 +80,8 @@ with ``L_m`` the matched filter's support in samples), all fixed at construction
   ``y`` and ``u`` (a start later than that sees only the last :data:`REPLAY` samples,
   as the batch detector would a record that begins there); its bank, ``(N_h + 1) C``
   rings of about one support; the residual, ``2 (L_m + 3 w + 4)``; scores and weights,
-  ``2 (L_m + 4 w + 8)``.
+  ``2 (L_m + 4 w + 8)``; the noise stds of the templates cut by the record's ends,
+  ``2 (L_m + 2)``.
 
 Nothing grows with the stream: the pendulum's 1e6 samples run at the first samples'
 cost (tested).
@@ -96,7 +107,14 @@ import numpy as np
 from numba import njit
 
 from ._cache import configure
-from ._kernels import bank_advance, bank_depth, bank_tap, g_value, median_of
+from ._kernels import (
+    INCREMENT_REACH,
+    bank_advance,
+    bank_depth,
+    bank_tap,
+    g_value,
+    median_of,
+)
 from .filters import BSplineFilter
 from .model import ModelDescription
 
@@ -109,6 +127,7 @@ NOISE_BLOCK = 128  # fourth differences per block of the streaming noise estimat
 NOISE_BLOCKS = 32  # blocks behind it (4096 samples)
 CROSS_QUEUE = 64  # zero crossings kept between two significant centres (exact up to 128)
 REPLAY = 2048  # samples of y and u the matched filter replays when it starts
+PEAK_DROP = 0.1  # a peak's |z| falls by this fraction of itself within w (else a level)
 _MAD = 0.6744897501960817 * math.sqrt(70.0)  # median |4th difference - median| / sigma
 _INF = np.iinfo(np.int64).max // 4  # "never" as a sample count
 
@@ -130,12 +149,12 @@ _DT, _NOISE, _G_LEVEL, _E_LEVEL, _M_THR, _HALF_DT, _NPF = range(7)
 # itself (the model's tables).
 (
     _GATE, _GL, _G_EVERY, _G_FIRST, _KIND, _EL, _E_EVERY, _MF, _ML, _MW, _D, _LAG,
-    _N_TERMS, _N_CH, _N_STAGES, _G_SLOPE, _E_SLOPE,
+    _N_TERMS, _N_CH, _N_STAGES, _G_SLOPE, _E_SLOPE, _KT, _M0,
     _O_YR, _RY, _O_NZB, _B, _O_NZS, _K, _O_NZM, _O_CQ, _Q, _O_HY, _O_HU, _RH,
-    _O_COEF, _O_GPAR, _O_RR, _RR, _O_ZR, _O_WR, _RZ, _O_V, _O_SEL,
+    _O_COEF, _O_GPAR, _O_RR, _RR, _O_ZR, _O_WR, _RZ, _O_V, _O_SEL, _O_VT,
     _O_GK, _O_EK, _O_H, _O_H2,
     _O_TLABEL, _O_TORDER, _O_GCODE, _NPI,
-) = range(46)  # fmt: skip
+) = range(49)  # fmt: skip
 
 
 # ----------------------------------------------------------------------- noise
@@ -331,9 +350,16 @@ def _scores(i, j_lo, j_hi, m_end, pi, kv, iv, fv, buf, zall):
     """Scores ``z_j`` and impulse weights of positions ``j_lo .. j_hi`` (local indices).
 
     ``m_end``: the record's length so far; a template reaching past it is truncated (the
-    end of a record).
+    end of a record), as one reaching before the first full window (the start). The ring
+    keeps the shape score, ``m`` over the std white noise would have through the taps,
+    whose peak :func:`_peaks` times; ``zall`` the significance ``m / std(m)``, a cut
+    template's own noise std (:func:`_cut`) in place of that, so that the threshold
+    means the same at every position (the residual's noise is correlated: divided by
+    its own std, a template cut at the record's end scores higher the later it starts,
+    and its peak runs late, measured: 2.3 samples median, 31 at the 90th percentile,
+    against 0.45 and 8). Where nothing is cut they are one.
     """
-    mL, oh, oh2 = pi[_ML], pi[_O_H], pi[_O_H2]
+    mL, oh, oh2, ovt, full = pi[_ML], pi[_O_H], pi[_O_H2], pi[_O_VT], pi[_M0]
     orr, Rr, oz, ow, Rz = pi[_O_RR], pi[_RR], pi[_O_ZR], pi[_O_WR], pi[_RZ]
     e_full = kv[oh2 + mL + 1]
     scale = fv[i, _M_SIGMA] * fv[i, _M_CNORM]
@@ -353,47 +379,133 @@ def _scores(i, j_lo, j_hi, m_end, pi, kv, iv, fv, buf, zall):
         for tap in range(quads, hi):
             m0 += row[s + tap] * kv[oh + tap]
         m = (m0 + m1) + (m2 + m3)
-        lo = min(max(mL - j, 0), mL + 1)
+        lo = min(max(full - j, 0), mL + 1)
         if lo == 0 and hi == mL + 1:  # the whole template: std = sigma c_norm
             z, wgt = m * inv_scale, m * inv_e
+            sig = z
         else:  # the part of h inside the record
-            energy = max(kv[oh2 + hi] - kv[oh2 + min(lo, hi)], 0.0)
-            std = scale * math.sqrt(energy / e_full)
-            z = m / std if energy > 1e-9 * e_full else 0.0
+            energy, white, rel = _cut(lo, hi, row, ovt, mL, kv, oh2)
+            z = m * inv_scale / white if white > 0 else 0.0
+            sig = z * white / rel if rel > 0 else 0.0
             wgt = m / energy if energy > 0 else 0.0
         k = j % Rz
         row[oz + k] = z
         row[ow + k] = wgt
         if base + j < zall.shape[0]:
-            zall[base + j] = z
+            zall[base + j] = sig
     iv[i, _M_SCORED] = j_hi + 1
 
 
 @njit(cache=True)
-def _peaks(i, j_lo, j_hi, last, pf, pi, iv, buf, out):
-    """Positions ``j_lo .. j_hi`` (local): local maxima of ``|z|`` above the threshold.
+def _cut(lo, hi, row, ovt, mL, kv, oh2):
+    """A template cut to its taps ``lo .. hi - 1``: ``(energy, white, own)``.
 
-    A candidate must be the first maximum of ``|z|`` within ``+-w`` (clipped to
-    ``[0, last]``, ``last`` the last position scored); its instant is refined by a
-    parabola through its neighbours.
+    ``energy``: ``sum h^2`` over them; ``white``: the std white noise would have
+    through them and ``own`` the residual's, both relative to the whole template's
+    (:func:`_cut_stds`; cut at both ends, a record shorter than two supports, the
+    white one). Both 0 where the taps hold less than 1e-9 of the energy.
+    """
+    e_full = kv[oh2 + mL + 1]
+    energy = max(kv[oh2 + hi] - kv[oh2 + min(lo, hi)], 0.0)
+    if not energy > 1e-9 * e_full:
+        return energy, 0.0, 0.0
+    white = math.sqrt(energy / e_full)
+    if lo == 0:
+        own = row[ovt + hi]
+    elif hi == mL + 1:
+        own = row[ovt + mL + 2 + lo]
+    else:
+        own = white
+    return energy, white, own
+
+
+@njit(cache=True)
+def _cut_stds(row, ok, kt, o_r, ovt, mL, kv, oh, total):
+    """The noise std of the matched filter's template cut by an end of the record.
+
+    A score sums ``h_tap r_{j + tap}`` over a set of taps: all ``L + 1`` inside the
+    record, the first ``hi`` at its end, those from ``lo`` on at its start (the windows
+    reaching before the first sample are left out). The residual's noise is correlated,
+    ``cov(r_a, r_b) = sigma^2 R_{|a - b|}`` with ``R`` the autocorrelation of its response
+    ``K`` to one sample of ``y`` (``row[ok : ok + kt]``, from the start's probe), so a
+    set's variance is ``sigma^2 sum_{a, b} h_a h_b R_{|a - b|}``; built one tap at a time
+    (``O(L^2)`` in all). Written relative to the whole template's (``total = c_norm^2``):
+    ``row[ovt + hi]`` for ``hi = 0 .. L + 1``, ``row[ovt + L + 2 + lo]`` for ``lo = 0 ..
+    L + 1``; ``R`` goes to the scratch ``row[o_r : o_r + L + 1]``.
+    """
+    for k in range(mL + 1):
+        acc = 0.0
+        for s in range(kt - k):
+            acc += row[ok + s] * row[ok + s + k]
+        row[o_r + k] = acc
+    inv = 1.0 / total if total > 0 else 0.0
+    v = 0.0
+    row[ovt] = 0.0
+    for hi in range(mL + 1):  # taps 0 .. hi - 1, then tap hi
+        h = kv[oh + hi]
+        cross = 0.0
+        for tap in range(hi):
+            cross += kv[oh + tap] * row[o_r + hi - tap]
+        v += (2.0 * cross + h * row[o_r]) * h
+        row[ovt + hi + 1] = math.sqrt(max(v * inv, 0.0))
+    o_s = ovt + mL + 2
+    v = 0.0
+    row[o_s + mL + 1] = 0.0
+    for lo in range(mL, -1, -1):  # taps lo + 1 .. L, then tap lo
+        h = kv[oh + lo]
+        cross = 0.0
+        for tap in range(lo + 1, mL + 1):
+            cross += kv[oh + tap] * row[o_r + tap - lo]
+        v += (2.0 * cross + h * row[o_r]) * h
+        row[o_s + lo] = math.sqrt(max(v * inv, 0.0))
+
+
+@njit(cache=True)
+def _peaks(i, j_lo, j_hi, last, m_end, pf, pi, kv, iv, buf, out):
+    """Positions ``j_lo .. j_hi`` (local): peaks of the score above the threshold.
+
+    A candidate's significance (its shape score ``z`` of :func:`_scores` with a cut
+    template's own std; ``m_end`` the record's length so far) must exceed the
+    threshold, and ``|z|`` be the first maximum of ``|z|`` within ``+-w`` (clipped to
+    ``[0, last]``, ``last`` the last position scored) and a peak: on each side that holds
+    at least ``w / 2`` positions, ``|z|`` must fall below ``1 - PEAK_DROP`` of it (the
+    kernel's autocorrelation falls to 13 % at ``w``; a level does not fall: the plateau
+    a coefficient off leaves on noise-free data, the top of a ramp). Its instant is
+    refined by a parabola through its neighbours.
     """
     dt, mw, thr = pf[_DT], pi[_MW], pf[_M_THR]
     oz, ow, Rz = pi[_O_ZR], pi[_O_WR], pi[_RZ]
+    mL, oh2, ovt, m0 = pi[_ML], pi[_O_H2], pi[_O_VT], pi[_M0]
     base = iv[i, _M_BASE]
+    need = (mw + 1) // 2
+    row = buf[i]
     for j in range(j_lo, j_hi + 1):
-        a = abs(buf[i, oz + j % Rz])
-        if not a > thr:
+        a = abs(row[oz + j % Rz])
+        lo, hi = min(max(m0 - j, 0), mL + 1), min(mL + 1, m_end - j)
+        sig = a
+        if not (lo == 0 and hi == mL + 1):
+            _, white, rel = _cut(lo, hi, row, ovt, mL, kv, oh2)
+            sig = a * white / rel if rel > 0 else 0.0
+        if not sig > thr:
             continue
         ok = True
-        for k in range(max(0, j - mw), j):
-            if abs(buf[i, oz + k % Rz]) >= a:
+        k_lo, k_hi, low = max(0, j - mw), min(last, j + mw), a
+        for k in range(k_lo, j):
+            v = abs(buf[i, oz + k % Rz])
+            if v >= a:
                 ok = False
                 break
+            low = min(low, v)
+        ok = ok and not (j - k_lo >= need and a - low < PEAK_DROP * a)
         if ok:
-            for k in range(j + 1, min(last, j + mw) + 1):
-                if abs(buf[i, oz + k % Rz]) > a:
+            low = a
+            for k in range(j + 1, k_hi + 1):
+                v = abs(buf[i, oz + k % Rz])
+                if v > a:
                     ok = False
                     break
+                low = min(low, v)
+            ok = ok and not (k_hi - j >= need and a - low < PEAK_DROP * a)
         if not ok:
             continue
         delta = 0.0
@@ -402,7 +514,7 @@ def _peaks(i, j_lo, j_hi, last, pf, pi, iv, buf, out):
             den = zm - 2 * a + zp
             if den < 0:
                 delta = min(max(0.5 * (zm - zp) / den, -0.5), 0.5)
-        _emit(i, (base + j + delta) * dt, buf[i, ow + j % Rz], a, iv, out)
+        _emit(i, (base + j + delta) * dt, buf[i, ow + j % Rz], sig, iv, out)
 
 
 # ----------------------------------------------------------------------- driver
@@ -451,7 +563,7 @@ def detect_run(task, y, u, count, pf, pi, kv, iv, fv, buf, hist, bank, xs, out, 
     gate_on, g_every, kind, eL, e_every = (
         pi[_GATE], pi[_G_EVERY], pi[_KIND], pi[_EL], pi[_E_EVERY])  # fmt: skip
     mf_on, mL, mw, Rh, ohy, ohu = pi[_MF], pi[_ML], pi[_MW], pi[_RH], pi[_O_HY], pi[_O_HU]
-    orr, Rr = pi[_O_RR], pi[_RR]
+    orr, Rr, m0 = pi[_O_RR], pi[_RR], pi[_M0]
     d, lag, n_terms, n_ch = pi[_D], pi[_LAG], pi[_N_TERMS], pi[_N_CH]
     oc, og, ot, oo, ogc = pi[_O_COEF], pi[_O_GPAR], pi[_O_TLABEL], pi[_O_TORDER], pi[_O_GCODE]
     half_dt = pf[_HALF_DT]
@@ -470,7 +582,7 @@ def detect_run(task, y, u, count, pf, pi, kv, iv, fv, buf, hist, bank, xs, out, 
             if iv[i, _M_SCORED] <= m - 1:
                 _scores(i, iv[i, _M_SCORED], m - 1, m, pi, kv, iv, fv, buf, zall)
             if iv[i, _M_NEXT] <= m - 1:
-                _peaks(i, iv[i, _M_NEXT], m - 1, m - 1, pf, pi, iv, buf, out)
+                _peaks(i, iv[i, _M_NEXT], m - 1, m - 1, m, pf, pi, kv, iv, buf, out)
             iv[i, _M_NEXT] = m
         iv[i, _DUE] = _INF
         return iv[i, _OUT_N]
@@ -478,15 +590,17 @@ def detect_run(task, y, u, count, pf, pi, kv, iv, fv, buf, hist, bank, xs, out, 
     if replay >= 0:  # start stream i's matched filter
         if fv[replay, _M_SIGMA] < 0:
             fv[replay, _M_SIGMA] = _noise_now(replay, pi, iv, fv, buf)
-        # std(m) / sigma: the residual's response to one sample of y, through h, with g
-        # linearised near y = u = 1e-3 (off 0, where the block's sgn jumps); on the
-        # stream's bank (left at zero) and, as scratch, its residual ring (which the
-        # filter writes before it reads): the base run at [0, L + 2), the response at
-        # [L + 2, 4 L + 3) (L zeros, the response at samples 1 .. L + 1, L zeros)
+        # std(m) / sigma: the residual's response K to one sample of y (its KT taps),
+        # through h, with g linearised near y = u = 1e-3 (off 0, where the block's sgn
+        # jumps); the sample perturbed is the probe's P0th, whose increments are all of
+        # the boxes' steady rule (the first INCREMENT_REACH are trapezoids). On the
+        # stream's bank (left at zero) and, as scratch, the rings the filter writes
+        # before it reads: the base run in the score ring, K in the residual ring (L
+        # zeros, K, L zeros), its autocorrelation in the weight ring
         ring, row = bank[replay], buf[replay]
-        ores = orr + mL + 2
-        for k in range(3 * mL + 1):
-            row[ores + k] = 0.0
+        kt, p0, ozr = pi[_KT], INCREMENT_REACH + 1, pi[_O_ZR]
+        for k in range(2 * mL + kt):
+            row[orr + k] = 0.0
         for rep in range(3):  # the base run, the probe's, and the bank back to zero
             for a in range(ring.shape[0]):
                 for c in range(ring.shape[1]):
@@ -494,21 +608,22 @@ def detect_run(task, y, u, count, pf, pi, kv, iv, fv, buf, hist, bank, xs, out, 
                         ring[a, c, k] = 0.0
             if rep == 2:
                 break
-            for m in range(mL + 2):
-                ys = 1e-3 + 1e-6 if rep == 1 and m == 1 else 1e-3
+            for m in range(p0 + kt):
+                ys = 1e-3 + 1e-6 if rep == 1 and m == p0 else 1e-3
                 r = _residual_sample(ring, m, ys, 1e-3, pf, pi, row, xs)
                 if rep == 0:
-                    row[orr + m] = r
-                elif m >= 1:
-                    row[ores + mL + m - 1] = (r - row[orr + m]) / 1e-6
+                    row[ozr + m] = r
+                elif m >= p0:
+                    row[orr + mL + m - p0] = (r - row[ozr + m]) / 1e-6
         total = 0.0
         oh = pi[_O_H]
-        for c in range(2 * mL + 1):
+        for c in range(mL + kt):
             v = 0.0
             for tap in range(mL + 1):
-                v += row[ores + c + tap] * kv[oh + tap]
+                v += row[orr + c + tap] * kv[oh + tap]
             total += v * v
         fv[replay, _M_CNORM] = math.sqrt(total)
+        _cut_stds(row, orr + mL, kt, pi[_O_WR], pi[_O_VT], mL, kv, oh, total)
         iv[replay, _M_ON] = 1
         iv[replay, _M_BASE] = max(0, iv[replay, _N] - Rh)
         iv[replay, _M_M] = iv[replay, _M_NEXT] = iv[replay, _M_SCORED] = iv[replay, _M_POS] = 0
@@ -595,7 +710,7 @@ def detect_run(task, y, u, count, pf, pi, kv, iv, fv, buf, hist, bank, xs, out, 
                 ring = bank[i]
                 bank_advance(ring, m, xs, d, half_dt)
                 r = 0.0
-                if m >= mL:
+                if m >= m0:  # a window whose every box read the record
                     for t in range(n_terms):
                         r += buf[i, oc + t] * bank_tap(ring, m, pi[oo + t], lag, pi[ot + t], d)
                 mp = iv[i, _M_POS]  # = m mod Rr
@@ -607,7 +722,7 @@ def detect_run(task, y, u, count, pf, pi, kv, iv, fv, buf, hist, bank, xs, out, 
                 nxt = iv[i, _M_NEXT]
                 if m == nxt + mL + 2 * mw:  # a block: scores, then peaks
                     _scores(i, iv[i, _M_SCORED], m - 1 - mL, m, pi, kv, iv, fv, buf, zall)
-                    _peaks(i, nxt, nxt + mw - 1, m - 1 - mL, pf, pi, iv, buf, out)
+                    _peaks(i, nxt, nxt + mw - 1, m - 1 - mL, m, pf, pi, kv, iv, buf, out)
                     iv[i, _M_NEXT] = nxt + mw
         # when the stream's next output may change (a block of the gate, which checks
         # from G_FIRST on, of the events or of the matched filter)
@@ -739,16 +854,23 @@ class StreamDetector:
             self.model = self.filt = None
             replay = 0
         mw = max(1, mL // 2)
+        # what a residual reads back: the boxes' samples, each box's increments reading
+        # INCREMENT_REACH before theirs, the delay; the first window read whole (m0)
+        kt = (n_stages - 1) * (d + INCREMENT_REACH - 1) + lag + 1 if matched is not None else 3
+        m0 = max(mL, kt) if matched is not None else mL
         self.L, self.w = mL, mw
         n_ch, n_terms = len(gcode), len(t_label)
         ry = 2 * max(gL, eL) + max(g_every, e_every) + 8
-        rr = mL + 3 * mw + 4  # residuals: the positions a block (or the finish) scores
-        rz = mL + 4 * mw + 8  # scores: a block's, their +-w neighbours, the finish's
+        # residuals: the positions a block (or the finish) scores; scores: a block's, their
+        # +-w neighbours, the finish's (both hold the start's probe: 2 L + KT and P0 + KT)
+        rr = max(mL + 3 * mw + 4, mL + (kt + 1) // 2)
+        rz = max(mL + 4 * mw + 8, kt + INCREMENT_REACH + 2)
         layout = [  # each stream's rings, in its row of buf
             ("yr", 2 * ry), ("nzb", NOISE_BLOCK), ("nzs", NOISE_BLOCKS), ("nzm", NOISE_BLOCKS),
             ("cq", int(queue) if kind else 1),
             ("coef", n_terms), ("gpar", 2 * n_ch), ("rr", 2 * rr), ("zr", rz), ("wr", rz),
             ("v", max(g_every, e_every) + 2), ("sel", NOISE_BLOCK),
+            ("vt", 2 * (mL + 2) if matched is not None else 1),
         ]  # fmt: skip
         offs, width = {}, 0
         for name, size in layout:
@@ -761,13 +883,14 @@ class StreamDetector:
             _G_FIRST: max(2 * gL + 1, GATE_MIN_SAMPLES), _KIND: kind, _EL: eL,
             _E_EVERY: e_every, _MF: int(matched is not None), _ML: mL, _MW: mw, _D: d,
             _LAG: lag, _N_TERMS: n_terms, _N_CH: n_ch, _N_STAGES: n_stages, _G_SLOPE: 1,
-            _E_SLOPE: int(kind == 2),
+            _E_SLOPE: int(kind == 2), _KT: kt, _M0: m0,
             _O_YR: offs["yr"], _RY: ry, _O_NZB: offs["nzb"], _B: NOISE_BLOCK,
             _O_NZS: offs["nzs"], _K: NOISE_BLOCKS, _O_NZM: offs["nzm"], _O_CQ: offs["cq"],
             _Q: int(queue) if kind else 1, _O_HY: 0, _O_HU: int(replay),
             _RH: int(replay), _O_COEF: offs["coef"], _O_GPAR: offs["gpar"],
             _O_RR: offs["rr"], _RR: rr, _O_ZR: offs["zr"], _O_WR: offs["wr"], _RZ: rz,
-            _O_V: offs["v"], _O_SEL: offs["sel"], _O_GK: k_offs[0], _O_EK: k_offs[1],
+            _O_V: offs["v"], _O_SEL: offs["sel"], _O_VT: offs["vt"],
+            _O_GK: k_offs[0], _O_EK: k_offs[1],
             _O_H: k_offs[2], _O_H2: k_offs[3], _O_TLABEL: _NPI, _O_TORDER: _NPI + n_terms,
             _O_GCODE: _NPI + 2 * n_terms,
         }  # fmt: skip
@@ -1078,7 +1201,8 @@ def detect_switches(
     det.start(0, coefs, sigma=sigma, zall=z)
     det.push_chunk(y[None], u[None], np.array([n], dtype=np.int64), z)
     k = int(det.counts[0])
-    times, weights, scores = det.times[0, :k].copy(), det.weights[0, :k], det.scores[0, :k]
+    # copies: finish() below writes its instants over the same outputs
+    times, weights, scores = (a[0, :k].copy() for a in (det.times, det.weights, det.scores))
     det.finish(0, z)
     k2 = int(det.counts[0])
     times = np.concatenate([times, det.times[0, :k2]])

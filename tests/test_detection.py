@@ -64,35 +64,57 @@ def ref_residual(model, coefs, y, u, dt, filt):
     return out
 
 
-def ref_switches(model, coefs, y, u, dt, filt, sigma, threshold=4.5):
-    """The batch matched filter: scores by np.correlate, peaks by sliding windows."""
+def ref_switches(model, coefs, y, u, dt, filt, sigma, threshold=4.5, drop=0.1):
+    """The batch matched filter: scores by np.correlate, peaks by sliding windows.
+
+    The significance ``z`` divides a template cut by an end of the record by the noise
+    std of its own taps (the y-response ``K`` correlated with them); the shape ``a``
+    (whose peaks are timed) by the std white noise would have through them.
+    """
     n = len(y)
     L = round(filt.support / dt)
     w = max(1, L // 2)
-    zero = np.full(2 * L + 2, 1e-3)
+    # a residual reads back the boxes' samples and each increment's 3 before it: the
+    # windows reading before the first sample are left out (m < m0); K, the response to
+    # one sample of y, from a sample whose increments are all the 4-point rule
+    d, lag = filt.samples(dt)
+    m0 = max(L, filt.order * (d + 2) + lag + 1)
+    zero = np.full(3 * L + 20, 1e-3)
     probe = zero.copy()
-    probe[1] += 1e-6
+    probe[10] += 1e-6
     K = (ref_residual(model, coefs, probe, zero, dt, filt) - ref_residual(
-        model, coefs, zero, zero, dt, filt))[1 : L + 2] / 1e-6  # fmt: skip
+        model, coefs, zero, zero, dt, filt))[10:] / 1e-6  # fmt: skip
     H = filt.kernel(np.arange(L + 1) * dt, 0)
-    C = np.correlate(np.concatenate([np.zeros(L), K, np.zeros(L)]), H, "valid")
-    c_norm = float(np.sqrt(np.dot(C, C)))
+    padded_k = np.concatenate([np.zeros(L), K, np.zeros(L)])
+    c_norm = float(np.linalg.norm(np.correlate(padded_k, H, "valid")))
     h2 = np.concatenate([[0.0], np.cumsum(H**2)])
     r = ref_residual(model, coefs, y, u, dt, filt)
-    r[:L] = 0.0
+    r[:m0] = 0.0
     m = np.correlate(np.concatenate([r, np.zeros(L)]), H, "valid")
     j = np.arange(n)
-    lo, hi = np.clip(L - j, 0, L + 1), np.clip(n - j, 0, L + 1)
+    lo, hi = np.clip(m0 - j, 0, L + 1), np.clip(n - j, 0, L + 1)
     energy = np.maximum(h2[hi] - h2[np.minimum(lo, hi)], 0.0)
-    std = sigma * c_norm * np.sqrt(energy / h2[-1])
+    own = np.empty(n)  # the std of each position's taps, sigma = 1
+    for key in set(zip(lo.tolist(), hi.tolist(), strict=True)):
+        taps = np.where((np.arange(L + 1) >= key[0]) & (np.arange(L + 1) < key[1]), H, 0.0)
+        own[(lo == key[0]) & (hi == key[1])] = np.linalg.norm(np.correlate(padded_k, taps, "valid"))
+    some = energy > 1e-9 * h2[-1]
     with np.errstate(divide="ignore", invalid="ignore"):
-        z = np.where(energy > 1e-9 * h2[-1], m / std, 0.0)
-    a = np.abs(z)
-    cand = np.flatnonzero(a > threshold)
+        z = np.where(some, m / (sigma * own), 0.0)
+        a = np.abs(np.where(some, m / (sigma * c_norm * np.sqrt(energy / h2[-1])), 0.0))
+    cand = np.flatnonzero(np.abs(z) > threshold)
     padded = np.concatenate([np.full(w, -np.inf), a, np.full(w, -np.inf)])
     windows = np.lib.stride_tricks.sliding_window_view(padded, 2 * w + 1)[cand]
+    # the first maximum within +-w, and a peak: |a| falls by `drop` of itself on each
+    # side holding at least w / 2 positions
+    first = np.array([np.argmax(row == row.max()) == w for row in windows], bool)
+    peak = []
+    for i in cand[first]:
+        left, right = a[max(0, i - w) : i], a[i + 1 : i + w + 1]
+        peak.append(all(len(s) < (w + 1) // 2 or a[i] - s.min() >= drop * a[i]
+                        for s in (left, right)))  # fmt: skip
     times = []
-    for i in cand[np.argmax(windows, axis=1) == w]:
+    for i in cand[first][np.array(peak, bool)]:
         delta = 0.0
         if 0 < i < n - 1:
             den = a[i - 1] - 2 * a[i] + a[i + 1]
@@ -222,6 +244,111 @@ def test_a_late_start_replays_its_bounded_history():
     kept = [tk for tk in taus if tk > base * 0.02 + 0.5]
     assert len(found) == len(kept)
     assert np.max(np.abs(found - kept)) < 0.03
+
+
+# ----------------------------------------------------------------------- a dropped ball
+
+BALL = model_description("bouncing-ball")
+
+
+def dropped_ball(dt):
+    """The ball dropped from 18 m (g = 8.1, e = 0.7), cut at the apex after its 5th impact.
+
+    Returns the noise-free record and its impact instants (0.35 s from the 5th to the end).
+    """
+    from impulsive_gym.envs.rollout import rollout
+
+    g, e, v = 8.1, 0.7, math.sqrt(2 * 8.1 * 18.0)
+    apex = v / g + sum(2 * e**k * v / g for k in range(1, 5)) + e**5 * v / g
+    rec = rollout("impulsive/BouncingBall-v0", apex, options={"y0": 18.0}, dt=dt, g=g, e=e)
+    assert len(rec.switch_times) == 5
+    return rec.t, rec.y_true, rec.switch_times
+
+
+def test_a_coefficient_slightly_off_leaves_a_level_not_switches_on_noise_free_data():
+    # g off by 3e-5 (stage 1's error here) makes the residual a constant: its score a
+    # plateau of 1e4 noise-floor stds, whose rounding wiggles were each a "peak" (an
+    # extra switch at 3.63 s, mid-flight)
+    t, y, taus = dropped_ball(0.001)
+    filt = design(2, 0.001, 0.9, *DESIGN["bouncing-ball"]).filt
+    g = 8.1 * (1 - 3e-5)
+    det = detect_switches(BALL, {"g": g}, t, y, None, filt)
+    assert np.min(np.abs(det.score[3000:4000])) > 1e3  # the level
+    np.testing.assert_allclose(det.times, taus, atol=2e-3)
+    online = OnlineSwitchDetector(BALL, {"g": g}, 0.001, filt, det.noise_std, y_scale=y)
+    found = list(online.update(y)) + list(online.finish())
+    np.testing.assert_array_equal(found, det.times)
+    res = identify_ball(t, y, 0.9)
+    np.testing.assert_allclose(res.switch_times, taus, rtol=0, atol=1e-9)
+    # at 50 Hz the boxes' first increments (trapezoids) made the first windows' residual
+    # a jump of 2e-6 of it: an extra switch at 0.07 s, the coefficient exact
+    t, y, taus = dropped_ball(0.02)
+    filt = design(2, 0.02, 0.9, *DESIGN["bouncing-ball"]).filt
+    det = detect_switches(BALL, {"g": 8.1}, t, y, None, filt)
+    np.testing.assert_allclose(det.times, taus, atol=0.02)
+
+
+def identify_ball(t, y, dwell):
+    from impulsive_gym.estimators import identify
+
+    return identify("bouncing-ball", t, y, dwell=dwell)
+
+
+def test_a_template_cut_by_the_record_is_scored_by_its_own_noise_std():
+    # pure noise: the score is N(0, 1) at every position, those whose template the ends
+    # cut included (their std was 0.48-1.15 with the white-noise scaling)
+    dt, n = 0.02, 200
+    filt = design(2, dt, 0.9, *DESIGN["bouncing-ball"]).filt
+    L = round(filt.support / dt)
+    t = np.arange(n) * dt
+    rng = np.random.default_rng(5)
+    z = np.array([
+        detect_switches(BALL, {"g": 0.0}, t, rng.standard_normal(n), None, filt,
+                        noise_std=1.0, threshold=1e9).score
+        for _ in range(600)
+    ])  # fmt: skip
+    std = z.std(axis=0)
+    j = np.arange(n)
+    cut = ((j < 2 * L) | (j > n - L - 2)) & (std > 0)  # the first ones hold no tap: 0
+    assert cut.sum() > 1.5 * L
+    assert np.all(np.abs(std[cut] - 1) < 0.12), std[cut]
+
+
+def test_the_scores_of_the_instants_are_their_own_after_the_finish():
+    # the batch copies its instants' weights and scores before finish() writes its own
+    t, y, _ = dropped_ball(0.02)
+    y = y + np.random.default_rng(1).normal(0, 0.54, len(y))
+    filt = design(2, 0.02, 0.9, *DESIGN["bouncing-ball"]).filt
+    det = detect_switches(BALL, {"g": 8.1}, t, y, None, filt, noise_std=0.54)
+    assert len(det.times) >= 4
+    for tk, score in zip(det.times, det.scores, strict=True):
+        at = np.abs(det.score[[math.floor(tk / 0.02), math.ceil(tk / 0.02)]])  # its peak's
+        assert np.min(np.abs(at - score)) < 1e-9 * score
+
+
+def test_a_jump_near_the_end_is_found_and_timed_by_the_fits_likelihood():
+    # 50 Hz, noise 3 % of the drop: the filter's template holds 18 of its 40 taps at the
+    # 5th impact, missed on most seeds, and the fit then pulled the 4th 2-3 samples late
+    from impulsive_gym.estimators.missed import add_missed
+    from impulsive_gym.estimators.refine import switch_time_crlb
+    from impulsive_gym.estimators.segments import segment_model
+
+    dt = 0.02
+    t, y0, taus = dropped_ball(dt)
+    seg = segment_model("bouncing-ball")
+    filt = design(2, dt, 0.9, *DESIGN["bouncing-ball"]).filt
+    bound = switch_time_crlb(seg, t, y0, None, taus, [8.1], 0.54) / dt  # [samples]
+    errors = []
+    for seed in range(8):
+        y = y0 + np.random.default_rng(seed).normal(0, 0.54, len(y0))
+        res = identify_ball(t, y, 0.9)
+        fit = add_missed(seg, t, y, None, res.fit, 0.9, noise_std=res.noise_std_data,
+                         time_window=0.25 * filt.support)  # fmt: skip
+        assert len(fit.switch_times) == 5
+        errors.append((fit.switch_times - taus) / dt)
+    errors = np.abs(errors)
+    assert np.all(errors < 3 * bound), errors  # the bound: 0.25, 0.36, 0.59, 0.99, 2.2
+    assert np.median(errors) < 0.5
 
 
 # ----------------------------------------------------------------------- N streams
