@@ -10,12 +10,16 @@ each), the filter with the true coefficients found 53 of the 72 impacts in the l
 support, timed to 0.45 samples median and 8 at the 90th percentile. Inside the record a
 window of one support also sees less than the whole record's fit does (the segments on
 either side, the unknowns): a weak jump the filter misses pulls the fit's other
-instants and unknowns (measured: the impact before it timed 3-13 samples late).
+instants and unknowns (measured: the impact before it timed 3-13 samples late). At the
+record's start the windows reading before the first sample are left out, and the
+template is cut the same way: with an input, the boxes' smooth rule on its held
+samples leaves a residual that drifts with ``u'`` on noise-free data, whose cut score
+ended in an extra switch there (a forced ball at 1 kHz, 0.38 s).
 
 So, once stage 2 has fitted the record, :func:`add_missed` takes out the instants found
-within ``dwell`` of the record's end, refits the record without them (the instants
-held), and scores one more velocity jump at every instant ``tau`` of a half-sample grid
-at least ``dwell`` from every instant kept, by the likelihood ratio of the fit with it,
+within ``dwell`` of either end, refits the record without them (the instants held),
+and scores one more velocity jump at every instant ``tau`` of a half-sample grid at
+least ``dwell`` from every instant kept, by the likelihood ratio of the fit with it,
 
 .. math::
 
@@ -24,7 +28,7 @@ at least ``dwell`` from every instant kept, by the likelihood ratio of the fit w
 ``e`` the residual of the fit, ``c_tau`` the output's response to a unit jump at ``tau``
 (the model's own, from :func:`~.segments.simulate`), ``P`` the projection off the fit's
 Jacobian (its parameters and instants follow the new jump) and ``sigma`` the data's
-noise std: the whole record's evidence for a jump there, the record's end included,
+noise std: the whole record's evidence for a jump there, the record's ends included,
 where the filter's windows are cut short. If the best ``Lambda`` exceeds the detection
 threshold squared (the filter's score is in stds), the record is refitted with one
 more instant there, the instants free, and the refit is kept if its residual sum of
@@ -65,7 +69,7 @@ def add_missed(
     fix_theta=(),
     time_window: float | None = None,
 ) -> SegmentFit:
-    """The fit with its last ``dwell`` decided again and the missed jumps added (module doc).
+    """The fit with its ends' ``dwell`` decided again and the missed jumps added (module doc).
 
     Args:
         model: The plant (a velocity-jump model; other models' fits are returned as given).
@@ -73,7 +77,7 @@ def add_missed(
         y: Measured output (NaN where missing).
         u: Input samples, or None.
         fit: The stage-2 fit of the whole record.
-        dwell: Lower bound on the dwell time [s]: the end's span decided again, and the
+        dwell: Lower bound on the dwell time [s]: the ends' spans decided again, and the
             least gap between two instants.
         noise_std: Noise std of ``y`` (floored at :data:`ROUNDING` of ``max |y|``).
         threshold: Detection threshold, in stds (:data:`~.switching.DEFAULT_THRESHOLD`).
@@ -95,9 +99,9 @@ def add_missed(
     fixed = list(fix_theta)
     window = dt if time_window is None else float(time_window)
     taus = np.asarray(fit.switch_times, dtype=np.float64)
-    keep = taus[taus < t[-1] - dwell]
+    keep = taus[(taus > t[0] + dwell) & (taus < t[-1] - dwell)]
     best = fit
-    if len(keep) < len(taus):  # the end's instants: decided again below
+    if len(keep) < len(taus):  # the ends' instants: decided again below
         try:
             best = fit_segments(
                 model, t, y, u, keep, fit.theta, free_times=False, spread=(1.0,), fix_theta=fixed

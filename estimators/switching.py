@@ -33,7 +33,7 @@ record, so switches close to either end are still seen: such a cut template's sc
 divided by the noise std of its own taps (the residual's noise is correlated: the white
 noise scaling was off by a factor 0.5-1.15 there), so that the threshold means the same
 at every position, and its peak is timed on the white-scaled score (:func:`_scores`).
-Near the end the cut template is a weak test, and :mod:`.missed` decides that span
+Near the ends the cut template is a weak test, and :mod:`.missed` decides those spans
 again by the stage-2 fit. On a stream an instant is
 decided once its window has passed: positions are decided in blocks of ``w``, the block
 ``[j, j + w)`` once ``j + L + 2 w`` samples are in (``L`` the support in samples).

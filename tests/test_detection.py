@@ -351,6 +351,26 @@ def test_a_jump_near_the_end_is_found_and_timed_by_the_fits_likelihood():
     assert np.median(errors) < 0.5
 
 
+def test_the_start_is_decided_by_the_fit_too():
+    # a forced ball, noise-free at 1 kHz: the boxes' smooth rule on the held input leaves
+    # a residual drifting with u', whose cut score at the start was an extra switch
+    # (0.38 s), with the coefficients exact
+    from impulsive_gym.envs.rollout import rollout
+    from impulsive_gym.estimators import identify
+    from impulsive_gym.estimators.missed import add_missed
+    from impulsive_gym.estimators.segments import segment_model
+
+    rec = rollout("impulsive/BouncingBall-v0", 8.0, options={"y0": 10.0}, dt=0.001, g=9.81,
+                  e=0.8, m=1.5, input_fn=lambda t: 4.0 * math.sin(1.3 * t))  # fmt: skip
+    res = identify("bouncing-ball", rec.t, rec.y_true, rec.u, dwell=0.5, with_input=True)
+    filt = design(2, 0.001, 0.5, *DESIGN["bouncing-ball"]).filt
+    fit = add_missed(segment_model("bouncing-ball", with_input=True), rec.t, rec.y_true,
+                     rec.u, res.fit, 0.5, noise_std=res.noise_std_data,
+                     time_window=0.25 * filt.support)  # fmt: skip
+    np.testing.assert_allclose(fit.switch_times, rec.switch_times, rtol=0, atol=1e-9)
+    assert fit.theta["g"] == pytest.approx(9.81, rel=1e-9)
+
+
 # ----------------------------------------------------------------------- N streams
 
 
