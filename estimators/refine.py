@@ -16,7 +16,9 @@ a few rows per segment with the Gauss-Newton model, residual norm and ``J^T J`` 
 whole record's, so that an iteration costs one pass over the samples and no
 ``samples x parameters`` matrix is formed. Several starts for ``theta`` (the stage-1
 estimate and values around it) each get a few iterations; the one with the smallest
-residual is fitted to convergence.
+residual is fitted to convergence. Where the record is long for its start (a few
+percent off ``theta`` drifts the phase of the late segments), a continuation gives the
+start instead: fits of windows of the first switches, each window twice the last.
 
 Baselines: :func:`oracle_fit` is the same fit told the true instants (held fixed);
 :func:`naive_fit` ignores the impulses (one smooth segment); :func:`crlb` is the
@@ -127,28 +129,32 @@ def _local_state(model: SegmentModel, t: np.ndarray, y: np.ndarray, u, theta) ->
 INIT_SAMPLES = 400  # samples behind the naive fit's initial-state start value
 
 
-def _initial_nuisance(model, theta, y, u, taus, signs, dt):
+def _initial_nuisance(model, theta, y, u, taus, signs, dt, known=None):
     """Segment-by-segment start values for the initial state and the nuisances.
 
     Segment 0: a quadratic through its samples, then Gauss-Newton on ``x0``. Segment
-    ``k``: it starts from where segment ``k - 1`` ended; Gauss-Newton steps on its one
-    nuisance over its own samples (one step is exact where the output is linear in it).
+    ``k``: it starts from where segment ``k - 1`` ended (a ``"reset"`` model from ``y = 0``
+    and the velocity it ended with); Gauss-Newton steps on its one nuisance over its own
+    samples (one step is exact where the output is linear in it). ``known``: ``(x0,
+    eta)`` of the first ``len(eta)`` switches, taken as they are (the segments after
+    them are started as above).
     """
     n = len(y)
     bounds = _segment_bounds(taus, n, dt)
     t = np.arange(n) * dt
     nth = len(theta)
     level = model.jump == "level"
+    reset = model.jump == "reset"
     jump_col = nth + (2 if level else 1)
     e0 = max(int(bounds[1]), min(n, 3))
-    x0 = _local_state(model, t[:e0], y[:e0], u, theta)
+    x0 = _local_state(model, t[:e0], y[:e0], u, theta) if known is None else list(known[0])
     # The naive fit (no switch) would fit the initial state on the whole record here, a
     # full fit of the wrong model: its start takes the first samples only. With switches
     # the first segment is used whole (capping it too, at 400 samples, made a 1 kHz
     # pendulum's oracle fit end 12 % off instead of 6e-5).
     if not len(taus):
         e0 = min(e0, max(INIT_SAMPLES, len(x0) + 1))
-    if e0 >= len(x0) + 1:
+    if known is None and e0 >= len(x0) + 1:
         cols = slice(nth, nth + model.n_state)
 
         def fun0(x):
@@ -157,7 +163,11 @@ def _initial_nuisance(model, theta, y, u, taus, signs, dt):
         def jac0(x):
             return jacobian(model, theta, x, [], [], signs[:1], dt, u, e0)[:, cols]
 
-        x0 = list(least_squares(fun0, x0, jac=jac0, method="lm", max_nfev=100).x)
+        try:
+            fitted = least_squares(fun0, x0, jac=jac0, method="lm", max_nfev=100).x
+        except (ValueError, np.linalg.LinAlgError):  # a start that blows the state up
+            fitted = x0
+        x0 = list(fitted) if np.all(np.isfinite(fitted)) else x0
 
     def segment(j, state, start_t, first, last):
         """Arguments to simulate segment ``j`` and the slice of its own samples.
@@ -176,7 +186,7 @@ def _initial_nuisance(model, theta, y, u, taus, signs, dt):
     etas = []
     for k, tau in enumerate(taus):
         tau = float(tau)
-        before = list(tr.after_switch[0])  # the dummy jump left the state unchanged
+        before = list(tr.before_switch[0])
         first, last = int(bounds[k + 1]), int(bounds[k + 2])
         obs = y[first:last]
 
@@ -184,24 +194,69 @@ def _initial_nuisance(model, theta, y, u, taus, signs, dt):
             state = list(before)
             if level:
                 state[2] = eta
+            elif reset:
+                state[0], state[1] = 0.0, eta
             else:
                 state[1] += eta
             return segment(k + 1, state, tau, first, last)
 
-        eta = before[2] if level else 0.0
-        if len(obs):
+        eta = before[2] if level else (before[1] if reset else 0.0)
+        if known is not None and k < len(known[1]):
+            eta = float(known[1][k])
+        elif len(obs):
             for _ in range(2 if model.signed or level else 1):
                 args, sl = run(eta)
                 tr = simulate(*args, t_start=tau, jac=True)
                 r = tr.y[sl] - obs
                 jcol = tr.jac[sl, jump_col]
                 den = float(jcol @ jcol)
-                if den > 0:
-                    eta -= float(jcol @ r) / den
+                step = float(jcol @ r) / den if den > 0 else 0.0
+                if math.isfinite(step):
+                    eta -= step
         etas.append(eta)
         args, _ = run(eta)
         tr = simulate(*args, t_start=tau)
     return x0, etas
+
+
+GROW_FIRST = 3  # switches in the first window of the continuation (_grown_start)
+GROW = 2.0  # each further window holds this many times the switches of the one before
+
+
+def _grown_start(model, theta, y, y_init, u, taus, signs, dt, fixed):
+    """Start values from a continuation over the record (:func:`fit_segments`' ``grow``).
+
+    A long record's output-error fit has a narrow basin: an error in a frequency-like
+    unknown shifts the late segments' phase in proportion to their time from the start,
+    and the segment-by-segment nuisances of :func:`_initial_nuisance` drift with it
+    (measured: 100 s friction-pendulum records of 12-20 reversals, swinging to 1-2.4
+    rad, diverged from a stage-1 ``a0`` 1.5 % off and converged from 1 % off). The
+    windows hold the first :data:`GROW_FIRST` switches, then :data:`GROW` times as many
+    each, until the next would hold them all: each is fitted from the last one's
+    estimate, its new segments started where the fitted ones end. A window whose fit
+    fails ends the continuation there.
+
+    Returns:
+        ``(theta, x0, eta)``: start values for the whole record.
+    """
+    nth, ns, n_k = len(theta), model.n_state, len(taus)
+    bounds = _segment_bounds(taus, len(y), dt)
+    known = None
+    k = GROW_FIRST
+    while k < n_k:
+        end = int(bounds[k + 1])
+        sub = (taus[:k], signs[: k + 1])
+        try:
+            with np.errstate(all="ignore"):
+                x0, eta = _initial_nuisance(model, theta, y_init[:end], u[:end], *sub, dt, known)
+            p = _fit_once(model, theta, x0, eta, *sub, y[:end], u[:end], dt, False, fixed)[0]
+        except RefineError:
+            break
+        theta, known = p[:nth], (p[nth : nth + ns], p[nth + ns :])
+        k = max(k + 1, math.ceil(GROW * k))
+    with np.errstate(all="ignore"):
+        x0, eta = _initial_nuisance(model, theta, y_init, u, taus, signs, dt, known)
+    return theta, x0, eta
 
 
 PROBE_ITERATIONS = 4  # iterations each start gets before the best one is pursued
@@ -284,19 +339,30 @@ def _fit_once(
         lo[nth + ns + n_k :] = np.minimum(lo[nth + ns + n_k :], taus0 - 1e-9)
         hi[nth + ns + n_k :] = np.maximum(hi[nth + ns + n_k :], taus0 + 1e-9)
     q0 = p0[free]
-    res = least_squares(
-        fun,
-        q0,
-        jac=jac,
-        bounds=(lo[free], hi[free]),
-        method="trf",
-        x_scale="jac",
-        ftol=1e-10,
-        xtol=1e-10,
-        gtol=1e-10,
-        max_nfev=max_nfev,
-    )
-    return full(res.x), float(np.dot(res.fun, res.fun)), res.jac, free
+    if not np.all(np.isfinite(q0)):
+        raise RefineError(f"the fit's start values must be finite, actual value: {p0.tolist()!r}")
+    # A trial step can overflow scipy's trust-region arithmetic: its NaN would reach
+    # scipy.linalg's finite check as a bare ValueError (and warn on the way).
+    try:
+        with np.errstate(all="ignore"):
+            res = least_squares(
+                fun,
+                q0,
+                jac=jac,
+                bounds=(lo[free], hi[free]),
+                method="trf",
+                x_scale="jac",
+                ftol=1e-10,
+                xtol=1e-10,
+                gtol=1e-10,
+                max_nfev=max_nfev,
+            )
+    except (ValueError, np.linalg.LinAlgError) as exc:
+        raise RefineError(f"the least-squares fit failed: {exc}") from exc
+    rss = float(np.dot(res.fun, res.fun))
+    if not (np.all(np.isfinite(res.x)) and math.isfinite(rss)):
+        raise RefineError("the least-squares fit ended at a non-finite point")
+    return full(res.x), rss, res.jac, free
 
 
 def fit_segments(
@@ -312,6 +378,7 @@ def fit_segments(
     fix_theta: bool | Sequence[str] = False,
     time_window: float | None = None,
     max_nfev: int = 60,
+    grow: bool = False,
 ) -> SegmentFit:
     """Output-error fit of the whole record with the given switch instants.
 
@@ -329,13 +396,16 @@ def fit_segments(
             NaN samples of ``y`` are left out of the fit.
         time_window: How far a free instant may move [s] (default two samples).
         max_nfev: Most residual evaluations of the final (converging) fit.
+        grow: Start each ``theta`` from a continuation over the record instead
+            (:func:`_grown_start`: fits of the first switches, then of growing windows;
+            for a long record whose ``theta0`` is a few percent off).
 
     Returns:
         The fit.
 
     Raises:
         RefineError: On a malformed record, instants outside it or not increasing, or a
-            non-finite start.
+            non-finite start; where the least-squares fit fails.
     """
     t, y, u, dt = _check_record(t, y, u, model)
     if isinstance(theta0, dict):
@@ -369,7 +439,9 @@ def fit_segments(
     starts = [1.0] if fixed.all() else list(spread)
     ok = np.isfinite(y)
     y_init = y if ok.all() else np.interp(np.arange(len(y)), np.flatnonzero(ok), y[ok])
-    x0, eta = _initial_nuisance(model, theta0, y_init, u, taus, signs, dt)
+    if not grow:
+        with np.errstate(all="ignore"):
+            x0, eta = _initial_nuisance(model, theta0, y_init, u, taus, signs, dt)
     nth, ns, n_k = len(theta0), model.n_state, len(taus)
 
     def attempt(theta, x0, eta, taus_start, nfev):
@@ -379,24 +451,42 @@ def fit_segments(
 
     # Every start gets a few iterations; the one with the smallest residual is then
     # fitted to convergence (and kept only if it did not get worse).
+    # A start whose fit fails is passed over; the error is raised if every one fails.
+    failure = None
+    record = (y, y_init, u, taus, signs, dt, fixed)
     for c in starts:
-        fit = attempt(theta0 * c, x0, eta, taus, PROBE_ITERATIONS if len(starts) > 1 else max_nfev)
+        theta_c = theta0 * c
+        try:
+            if grow:
+                theta_c, x0, eta = _grown_start(model, theta_c, *record)
+            fit = attempt(theta_c, x0, eta, taus, PROBE_ITERATIONS if len(starts) > 1 else max_nfev)
+        except RefineError as exc:
+            failure = exc
+            continue
         if best is None or fit[1] < best[1]:
             best = fit
+    if best is None:
+        raise failure
     if len(starts) > 1:
-        fit = attempt(*_split(best[0], nth, ns, n_k, free_times, taus), max_nfev)
+        try:
+            fit = attempt(*_split(best[0], nth, ns, n_k, free_times, taus), max_nfev)
+        except RefineError:
+            fit = best
         if fit[1] <= best[1]:
             best = fit
     p, rss, J, free = best
     dof = max(1, int(ok.sum()) - int(free.sum()))
     noise = math.sqrt(rss / dof)
     stderr = dict.fromkeys(model.theta, math.nan)
-    try:
-        cov = np.linalg.pinv(J.T @ J) * noise**2
-        for i, name in enumerate(np.asarray(model.theta)[~fixed]):
-            stderr[str(name)] = float(math.sqrt(max(cov[i, i], 0.0)))
-    except np.linalg.LinAlgError:
-        pass
+    with np.errstate(all="ignore"):  # a diverged fit's J^T J can overflow: NaN stderr
+        JtJ = J.T @ J
+    if np.all(np.isfinite(JtJ)):
+        try:
+            cov = np.linalg.pinv(JtJ) * noise**2
+            for i, name in enumerate(np.asarray(model.theta)[~fixed]):
+                stderr[str(name)] = float(math.sqrt(max(cov[i, i], 0.0)))
+        except np.linalg.LinAlgError:
+            pass
     parts = _split(p, nth, ns, n_k, free_times, taus)
     taus_fit = parts[3]
     tr = simulate(model, *parts, signs, dt, u, len(y))

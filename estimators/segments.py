@@ -7,13 +7,16 @@ Between two switches each plant is a smooth second-order ODE,
     y'' = a(y, y', u; \theta, s_k) + F_k ,
 
 and at a switch instant ``tau_k`` either the velocity jumps (``y'(tau_k^+) =
-y'(tau_k^-) + sigma_k``: thermostat, ball, block, the impulses of class (8) in ``y''``,
-seed eq. 31-32) or the level ``F`` jumps (the pendulum's Coulomb force of eq. 36: the
-impulses of eq. 37 in ``y'''``). ``s_k`` is a per-segment sign (the block's
-``sgn theta``). Given the unknowns ``theta``, the initial state ``(y_0, y'_0[, F_0])`` and
-one nuisance per switch (``sigma_k`` or ``F_k``), the output on the sample grid follows by
-integration; the input is held over each sample period (zero-order hold, as the envs
-apply it).
+y'(tau_k^-) + sigma_k``: thermostat, ball, the impulses of class (8) in ``y''``, seed eq.
+31-32), or the state restarts from ``(y, y')(tau_k^+) = (0, sigma_k)`` (the block, whose
+impacts are where ``theta = 0``: each segment starts from its own impact, so that an
+error does not grow through the unstable rocking motion from segment to segment, by
+``e^{p T}`` over a record of length ``T``), or the level ``F`` jumps (the pendulum's
+Coulomb force of eq. 36: the impulses of eq. 37 in ``y'''``). ``s_k`` is a per-segment
+sign (the block's ``sgn theta``). Given the unknowns ``theta``, the initial state
+``(y_0, y'_0[, F_0])`` and one nuisance per switch (``sigma_k`` or ``F_k``), the output on
+the sample grid follows by integration; the input is held over each sample period
+(zero-order hold, as the envs apply it).
 
 Integration: classical Runge-Kutta on the sample grid, the step split at each switch
 instant inside it (the local error is ``O((omega dt)^5)``: 1e-14 relative at 1 kHz for
@@ -148,12 +151,14 @@ def _rk4(code, th, alpha, g, nth, level, y, v, F, s, ui, h, jac, cols, k, tmp):
 
 
 @njit(cache=True)
-def integrate(code, th, alpha, g, level, x0, eta, taus, signs, dt, u, t_start, n, jac):
+def integrate(code, th, alpha, g, level, reset, x0, eta, taus, signs, dt, u, t_start, n, jac):
     r"""The sampled trajectory of the piecewise-smooth model, with its variational columns.
 
     RK4 on the sample grid, each step split at a switch inside it; at ``tau_k`` the
-    velocity jumps by ``eta_k`` (eq. 31-32) or the level is set to ``eta_k`` (eq. 36-37),
-    and the segment's fundamental matrix ``Phi(t, tau_k)`` restarts from the identity.
+    velocity jumps by ``eta_k`` (eq. 31-32), the level is set to ``eta_k`` (eq. 36-37) or
+    (``reset``) the state is set to ``(0, eta_k)``, and the segment's fundamental matrix
+    ``Phi(t, tau_k)`` restarts from the identity (with ``reset`` the ``theta`` columns
+    restart from 0: the state after the switch does not depend on ``theta``).
 
     Args:
         code: Model code (see :func:`acc`).
@@ -161,6 +166,7 @@ def integrate(code, th, alpha, g, level, x0, eta, taus, signs, dt, u, t_start, n
         alpha: The block's slenderness angle [rad].
         g: The block's gravity [m/s^2].
         level: Whether the model is a level model (``x0`` holds ``F_0``).
+        reset: Whether a switch sets the state to ``(0, eta_k)`` (a ``"reset"`` model).
         x0: Initial state ``(y, y'[, F])`` at ``t_start``.
         eta: One nuisance per switch.
         taus: Switch instants [s], increasing.
@@ -173,12 +179,14 @@ def integrate(code, th, alpha, g, level, x0, eta, taus, signs, dt, u, t_start, n
         jac: Also integrate the variational columns.
 
     Returns:
-        ``(y, basis, n_applied, index, phi, w, z, after, final)``: the output ``(n,)``;
-        the basis ``(n, 2 + n_theta [+ 1])`` (``Phi``'s first row, ``d y / d theta``,
-        ``d y / d F`` of the segment; ``(0, .)`` without ``jac``); how many switches were
-        applied; per applied switch the first sample after it, ``Phi`` at its end
-        ``(2, 2)``, ``f(tau^-) - f(tau^+)`` and ``(dy, dv) / d F`` at it; the state
-        ``(y, y', F)`` just after each switch and after the last sample.
+        ``(y, basis, n_applied, index, phi, w, z, after, final, before)``: the output
+        ``(n,)``; the basis ``(n, 2 + n_theta [+ 1])`` (``Phi``'s first row, ``d y / d
+        theta``, ``d y / d F`` of the segment; ``(0, .)`` without ``jac``); how many
+        switches were applied; per applied switch the first sample after it, ``Phi`` at
+        its end ``(2, 2)``, the state perturbation of a later instant (``f(tau^-) -
+        f(tau^+)``, or ``-f(tau^+)`` with ``reset``) and ``(dy, dv) / d F`` at it; the
+        state ``(y, y', F)`` just after each switch and after the last sample; the state
+        just before each switch.
     """
     nth = th.shape[0]
     n_k = taus.shape[0]
@@ -197,6 +205,7 @@ def integrate(code, th, alpha, g, level, x0, eta, taus, signs, dt, u, t_start, n
     w = np.zeros((n_k, 2))
     z = np.zeros((n_k, 2))
     after = np.zeros((n_k, 3))
+    before = np.zeros((n_k, 3))
     n_u = u.shape[0]
     k = 0
     s = signs[0]
@@ -216,8 +225,11 @@ def integrate(code, th, alpha, g, level, x0, eta, taus, signs, dt, u, t_start, n
             tcur = taus[k]
             a_minus = acc(code, y, v, ui, th, s, alpha, g)[0] + F
             v_minus = v
+            before[k, 0], before[k, 1], before[k, 2] = y, v, F
             if level:
                 F = eta[k]
+            elif reset:
+                y, v = 0.0, eta[k]
             else:
                 v += eta[k]
             s = signs[k + 1]
@@ -228,7 +240,12 @@ def integrate(code, th, alpha, g, level, x0, eta, taus, signs, dt, u, t_start, n
                 for r in range(2):
                     for c in range(2):
                         phi[k, r, c] = cols[c, r]
-                w[k, 0], w[k, 1] = v_minus - v, a_minus - a_plus
+                if reset:  # x(tau^+) = (0, eta_k) is held: the segment shifts with tau
+                    w[k, 0], w[k, 1] = -v, -a_plus
+                    for j in range(2, 2 + nth):
+                        cols[j, 0] = cols[j, 1] = 0.0
+                else:
+                    w[k, 0], w[k, 1] = v_minus - v, a_minus - a_plus
                 if level:
                     z[k, 0], z[k, 1] = cols[nc - 1, 0], cols[nc - 1, 1]
                     cols[nc - 1, 0] = cols[nc - 1, 1] = 0.0
@@ -243,7 +260,7 @@ def integrate(code, th, alpha, g, level, x0, eta, taus, signs, dt, u, t_start, n
             for j in range(nc):
                 basis[i, j] = cols[j, 0]
     final = np.array([y, v, F])
-    return out, basis, k, index, phi, w, z, after, final
+    return out, basis, k, index, phi, w, z, after, final, before
 
 
 @njit(cache=True)
@@ -287,7 +304,9 @@ class SegmentModel:
     Attributes:
         name: Model name (the :data:`~.presets.MODELS` names).
         theta: Names of the unknowns, in the order :func:`acc` reads them.
-        jump: ``"velocity"`` (``y'`` jumps at a switch) or ``"level"`` (``F`` jumps).
+        jump: ``"velocity"`` (``y'`` jumps at a switch), ``"reset"`` (the state is set
+            to ``(0, sigma_k)``: ``y`` is 0 at a switch, the velocity after it free) or
+            ``"level"`` (``F`` jumps).
         code: The kernels' model code (see :func:`acc`).
         signed: Whether the right-hand side reads a per-segment sign (``sgn y``).
         uses_input: Whether the right-hand side reads the input.
@@ -338,12 +357,14 @@ class Trajectory:
             when they are free.
         state: ``(y, y', F)`` after the last sample.
         after_switch: ``(y, y', F)`` just after each switch.
+        before_switch: ``(y, y', F)`` just before each switch.
     """
 
     y: np.ndarray
     jac: np.ndarray | None
     state: tuple[float, float, float]
     after_switch: list[tuple[float, float, float]]
+    before_switch: list[tuple[float, float, float]]
 
 
 def pack(theta: Sequence[float], x0: Sequence[float], eta: Sequence[float], taus=()) -> np.ndarray:
@@ -363,6 +384,7 @@ def _run(model, theta, x0, eta, taus, signs, dt, u, n, t_start, jac):
         float(model.alpha),
         float(model.g),
         model.jump == "level",
+        model.jump == "reset",
         _f64(x0),
         _f64(eta),
         _f64(taus),
@@ -381,7 +403,7 @@ def _segment_maps(model, n_k, n, run, time_columns):
     Returns:
         ``bounds`` (int64, ``n_applied + 2`` values) and the :func:`coefficient_maps`.
     """
-    _, _, n_applied, index, phi, w, z, _, _ = run
+    _, _, n_applied, index, phi, w, z, _, _, _ = run
     bounds = np.concatenate([[0], index[:n_applied], [n]]).astype(np.int64)
     return bounds, coefficient_maps(model, n_k, phi, w, z, n_applied, time_columns)
 
@@ -402,13 +424,15 @@ def coefficient_maps(
     ``Phi(t) Phi(tau)^-1`` cancels catastrophically when the state decays, e.g. the
     thermostat's ``e^{-a t}``): ``(1, 0)`` and ``(0, 1)`` for ``(y_0, y'_0)``, ``e_2`` for
     a velocity jump, ``f(tau^-) - f(tau^+)`` for an instant, and ``d x / d F_k`` at the end
-    of its segment for a level.
+    of its segment for a level. A ``"reset"`` model's state after a switch depends on
+    its own nuisance and instant alone (``e_2`` and ``-f(tau^+)``): nothing is carried
+    over from the segments before.
 
     Args:
         model: The plant.
         n_k: Switches (nuisances) in the parameter vector.
         phi: ``Phi`` at the end of each segment, ``(n_applied, 2, 2)``.
-        w: ``f(tau^-) - f(tau^+)`` at each switch.
+        w: ``f(tau^-) - f(tau^+)`` at each switch (``-f(tau^+)`` for a reset model).
         z: ``(dy, dv) / d F`` at the end of each segment (level models).
         n_applied: Switches inside the simulated span.
         time_columns: Add the columns of the instants.
@@ -418,6 +442,7 @@ def coefficient_maps(
     """
     nth, ns = len(model.theta), model.n_state
     level = model.jump == "level"
+    reset = model.jump == "reset"
     n_cols = nth + ns + n_k + (n_k if time_columns else 0)
     V = np.zeros((2, n_cols))  # the (y, y') perturbation each column carries into a segment
     V[0, nth] = V[1, nth + 1] = 1.0
@@ -431,7 +456,7 @@ def coefficient_maps(
         maps.append(M)
         if kk == n_applied:
             break
-        V = phi[kk] @ V
+        V = np.zeros_like(V) if reset else phi[kk] @ V
         if level:
             V[:, nth + 2 + kk] = z[kk]
         else:
@@ -462,8 +487,8 @@ def simulate(
         model: The plant.
         theta: Unknowns.
         x0: ``(y, y')`` (``(y, y', F)`` for a level model) at ``t_start``.
-        eta: One nuisance per switch: the velocity jump ``sigma_k`` or the new level
-            ``F_k``.
+        eta: One nuisance per switch: the velocity jump ``sigma_k``, the velocity after
+            the switch (``"reset"``) or the new level ``F_k``.
         taus: Switch instants [s], increasing, in ``(t_start, (n - 1) dt]``.
         signs: Per-segment sign, ``len(taus) + 1`` values (read by signed models).
         dt: Sample period [s].
@@ -478,16 +503,17 @@ def simulate(
         The trajectory.
     """
     run = _run(model, theta, x0, eta, taus, signs, dt, u, n, t_start, jac)
-    out, basis, n_applied, _, _, _, _, after, final = run
+    out, basis, n_applied, _, _, _, _, after, final, before = run
     after_switch = [tuple(float(x) for x in row) for row in after[:n_applied]]
+    before_switch = [tuple(float(x) for x in row) for row in before[:n_applied]]
     state = tuple(float(x) for x in final)
     if not jac:
-        return Trajectory(out, None, state, after_switch)
+        return Trajectory(out, None, state, after_switch, before_switch)
     bounds, maps = _segment_maps(model, len(eta), n, run, time_columns)
     J = np.empty((n, maps[0].shape[1]))
     for kk, M in enumerate(maps):
         J[bounds[kk] : bounds[kk + 1]] = basis[bounds[kk] : bounds[kk + 1]] @ M
-    return Trajectory(out, J, state, after_switch)
+    return Trajectory(out, J, state, after_switch, before_switch)
 
 
 @dataclasses.dataclass
@@ -581,7 +607,7 @@ def segment_model(
         return SegmentModel(
             name,
             ("p2",),
-            "velocity",
+            "reset",
             BLOCK,
             signed=True,
             uses_input=True,
