@@ -20,6 +20,7 @@ import math
 import numpy as np
 
 from .annihilation import Estimate
+from .missed import add_missed
 from .presets import (
     DEFAULT_DWELL,
     make_estimator,
@@ -62,6 +63,14 @@ class Identification:
         fit: The stage-2 fit (None for ``stage == 1``).
         rounds: Detection/fit rounds run.
         stage1: The annihilation estimator's final estimate (its statistics).
+        status: ``"ok"``; ``"not_identifiable"`` (no stage gave an estimate that is
+            finite, physical and known to within ``identifiable_rtol`` relative standard
+            error); or ``"refine_failed"`` (stage 2 failed, diverged, did not move, or
+            left residuals the noise does not explain: ``params`` are then stage 1's).
+        reason: Why the status is not ``"ok"`` (one line; empty when it is).
+        rel_stderr: Relative standard error of each entry of ``params`` (stage 2's from
+            the fit, stage 1's from the estimator).
+        refine_note: Why stage 2's fit was not used (empty when it was, or at stage 1).
     """
 
     params_stage1: dict[str, float]
@@ -74,6 +83,10 @@ class Identification:
     fit: SegmentFit | None
     rounds: int
     stage1: Estimate | None = None
+    status: str = "ok"
+    reason: str = ""
+    rel_stderr: dict[str, float] = dataclasses.field(default_factory=dict)
+    refine_note: str = ""
 
 
 def identify(
@@ -84,7 +97,7 @@ def identify(
     *,
     dwell: float | None = None,
     stage: int = 2,
-    with_input: bool = False,
+    with_input: bool | None = None,
     threshold: float = DEFAULT_THRESHOLD,
     alpha: float = 0.25,
     g: float = 9.81,
@@ -99,7 +112,9 @@ def identify(
         u: Input samples (held over each period), None for a plant without input.
         dwell: Lower bound on the dwell time [s] (default: the preset's).
         stage: 1 (annihilation only, with detection) or 2 (refined).
-        with_input: Ball only: estimate ``m`` from the force input too.
+        with_input: Ball only: estimate ``m`` from the force input ``u`` too. None:
+            when ``u`` holds a non-zero force. False with such a ``u`` raises (the
+            model without input would read the force as gravity).
         threshold: Detection threshold (in noise stds of the matched filter).
         alpha: Block only: slenderness angle [rad].
         g: Block only: gravity [m/s^2].
@@ -107,12 +122,132 @@ def identify(
             stages.
 
     Returns:
-        The identification.
+        The identification; its ``status`` says whether to trust it (see
+        :class:`Identification`).
     """
+    with_input = _ball_input(u, with_input) if name == "bouncing-ball" else bool(with_input)
     box: dict = {}
     result = _identify(name, t, y, u, dwell, stage, with_input, threshold, alpha, g, known, box)
     result.stage1 = box["stage1"]
+    _judge(result, box["rtol"], stage, box["var"], box["sigma"], box["start"], box["support"])
     return result
+
+
+def _ball_input(u: np.ndarray | None, with_input: bool | None) -> bool:
+    """The ball's ``with_input``: the force is used when it is given and not all zero."""
+    forced = u is not None and bool(np.any(np.isfinite(u) & (np.asarray(u) != 0)))
+    if with_input is None:
+        return forced
+    if forced and not with_input:
+        raise ValueError(
+            "u holds a non-zero force but with_input=False: the ball's model without "
+            "input would ignore it and misread the force as gravity; pass "
+            "with_input=True (or None) to estimate m from it, or u=None"
+        )
+    return bool(with_input)
+
+
+# Every unknown the presets report is a positive physical constant: a rate [1/s]
+# (thermostat), gravity [m/s^2] and a mass [kg] (ball), p^2 [1/s^2] (block), g/l [1/s^2]
+# (pendulum).
+DWELL_BROKEN = 0.9  # the least gap between found switches that holds, in filter supports
+NO_SIGNAL = 4.0  # variance of y / noise variance below which the record holds no signal
+
+
+def unphysical(values: dict[str, float]) -> str:
+    """The first value that is not a finite positive number, as ``"g = -0.4"`` (or "")."""
+    for k, v in values.items():
+        if not (math.isfinite(v) and v > 0):
+            return f"{k} = {v:.6g}"
+    return ""
+
+
+def _judge(result: Identification, rtol, stage, var, sigma, start, support) -> None:
+    """Set ``status``, ``reason`` and ``rel_stderr`` (:class:`Identification`).
+
+    ``var``, ``sigma``: the record's variance and its noise std estimated from the data
+    (a variance below :data:`NO_SIGNAL` noise variances is noise: nothing is
+    identifiable). ``start``: the record's first instant [s]; ``support``: the
+    filter's support [s], just under the dwell bound. Two switches found, after the
+    first support (the rise of the modulating functions, which annihilate what precedes
+    it), closer than :data:`DWELL_BROKEN` supports break the method's assumption (a
+    window then holds both): nothing is identifiable. Where stage 2 failed, ``params``
+    fall back to stage 1's.
+    """
+    signal = var / sigma**2 if sigma > 0 else math.inf
+    times = np.sort(np.asarray(result.switch_times, dtype=float))
+    times = times[times >= start + support]
+    gaps = np.diff(times)
+    if len(gaps) and not gaps.min() >= DWELL_BROKEN * support:
+        k = int(np.argmin(gaps))
+        result.rel_stderr = dict(result.stage1.rel_stderr) if result.stage1 is not None else {}
+        result.params = dict(result.params_stage1)
+        result.stderr = dict.fromkeys(result.params, math.nan)
+        result.status = "not_identifiable"
+        result.reason = (
+            f"switches found {gaps[k]:.3g} s apart (at {times[k]:.6g} s), closer than the "
+            f"filter's support {support:.3g} s (the dwell bound) allows: pass a smaller "
+            "dwell, or cut the record where the switches crowd"
+        )
+        return
+    stage1 = result.stage1
+    rel1 = dict(stage1.rel_stderr) if stage1 is not None else {}
+    ok1 = stage1 is not None and stage1.identifiable and not unphysical(stage1.params)
+    why1 = "" if ok1 else _not_identifiable(result.params_stage1, rel1, rtol, "stage 1")
+    if not signal >= NO_SIGNAL:
+        result.rel_stderr = rel1 if stage == 1 or result.fit is None else _fit_rel(result)
+        result.status = "not_identifiable"
+        result.reason = (
+            f"the record's variance is {signal:.3g}x its noise variance: no signal above the noise"
+        )
+        return
+    if stage == 1:
+        result.rel_stderr = rel1
+        result.status, result.reason = ("ok", "") if ok1 else ("not_identifiable", why1)
+        return
+    fit = result.fit
+    problem = result.refine_note  # the fit's own failure (_refine_note)
+    if not problem and fit is None:
+        problem = "the output-error fit failed from every start"
+    if not problem:
+        bad = unphysical(result.params)
+        problem = f"the fit gave {bad}" if bad else ""
+    if problem:
+        result.params = dict(result.params_stage1)
+        result.stderr = dict.fromkeys(result.params, math.nan)
+        result.rel_stderr = rel1
+        if ok1:
+            result.status, result.reason = "refine_failed", f"{problem}; stage 1 reported"
+        else:
+            result.status, result.reason = "not_identifiable", f"{problem}; {why1}"
+        return
+    result.rel_stderr = rel = _fit_rel(result)
+    estimated = {k: v for k, v in result.params.items() if k in rel1}  # not the held ones
+    why = _not_identifiable(estimated, {k: rel[k] for k in estimated}, rtol, "stage 2")
+    result.status, result.reason = ("not_identifiable", why) if why else ("ok", "")
+
+
+def _fit_rel(result: Identification) -> dict[str, float]:
+    """The relative standard errors of stage 2's ``params`` (from the fit's ``stderr``)."""
+    rel = {}
+    for k, v in result.params.items():
+        if k == "m":  # the fit's unknown is m_inv = 1 / m: the same relative error
+            rel[k] = result.stderr.get("m_inv", math.nan) * abs(v)
+        else:
+            se = result.stderr.get(k, math.nan)
+            rel[k] = se / abs(v) if v != 0 else math.inf
+    return rel
+
+
+def _not_identifiable(values, rel, rtol, stage) -> str:
+    """Why ``values`` with relative standard errors ``rel`` are not an estimate ("")."""
+    bad = unphysical(values)
+    if bad:
+        return f"{stage} gave {bad}"
+    for k, r in rel.items():
+        if not r < rtol:
+            return f"{stage}'s {k} has a relative standard error of {r:.3g} (>= {rtol:g})"
+    return ""
 
 
 def _identify(name, t, y, u, dwell, stage, with_input, threshold, alpha, g, known, box):
@@ -120,6 +255,11 @@ def _identify(name, t, y, u, dwell, stage, with_input, threshold, alpha, g, know
         raise ValueError(f"stage must be 1 or 2, actual value: {stage!r}")
     first = run_stage1(name, t, y, u, dwell, with_input, threshold, alpha, g, known)
     box["stage1"] = first.stage1
+    box["rtol"] = first.rtol
+    box["var"] = float(np.nanvar(first.y_det))
+    box["sigma"] = first.sigma
+    box["start"] = float(first.t[0])
+    box["support"] = first.filt.support
     if stage == 1:
         return _result(name, first.coefs, None, first.det.times, first.sigma, first.det, 1)
     return run_stage2(first)
@@ -145,6 +285,7 @@ class StageOne:
         threshold: The detection threshold.
         model_kw: ``with_input``, ``alpha``, ``g``.
         stage1: The annihilation estimator's final estimate.
+        rtol: The estimator's ``identifiable_rtol``.
     """
 
     name: str
@@ -162,6 +303,7 @@ class StageOne:
     threshold: float
     model_kw: dict
     stage1: Estimate
+    rtol: float
 
 
 def run_stage1(
@@ -218,6 +360,7 @@ def run_stage1(
         threshold,
         model_kw,
         stage1,
+        est.identifiable_rtol,
     )
 
 
@@ -238,11 +381,13 @@ def run_stage2(first: StageOne) -> Identification:
     fit = None
     rounds = 0
     times = det.times
+    failure = ""
     while rounds < MAX_ROUNDS:
         rounds += 1
         _, fit, kept = _fit_round(
             seg, t, y, u, times, theta0, sorted(held), fit, rounds == 1, free, 0.25 * filt.support
         )
+        failure = kept if kept.startswith("failed") else failure
         if kept:  # the fit failed, or the redetected instants made it worse
             break
         theta0 = [fit.theta[k] for k in seg.theta]
@@ -257,7 +402,14 @@ def run_stage2(first: StageOne) -> Identification:
         if same:
             break
         times = det.times
-    result = _result(name, coefs, fit, fit.switch_times if fit else det.times, sigma, det, rounds)
+    if fit is not None:  # the jumps the filter missed (its windows cut at the end): the fit's
+        fit = add_missed(
+            seg, t, y, u, fit, dwell, noise_std=sigma, threshold=threshold,
+            fix_theta=sorted(held), time_window=0.25 * filt.support,
+        )  # fmt: skip
+    times = fit.switch_times if fit else det.times
+    result = _checked(name, seg, t, y, y_det, u, coefs, fit, sorted(held), sigma, failure,
+                      False, times, det, rounds)  # fmt: skip
     result.stage1 = first.stage1
     return result
 
@@ -311,10 +463,17 @@ def _identify_events(seg, t, y, y_det, u, coefs, det, sigma, dwell, threshold, n
     else:
         times = level_crossings(t, y_det, half, noise_std=sigma, threshold=threshold)
     theta0 = [coefs[k] for k in seg.theta]
-    fit, rounds = None, 0
+    fit, rounds, failure = None, 0, ""
     while rounds < MAX_ROUNDS + 2:
         rounds += 1
-        inside, fit, kept = _fit_round(seg, t, y, u, times, theta0, fixed, fit, rounds == 1, False)
+        # From stage 1 through growing windows (refine._grown_start) where the state
+        # couples the segments; a reset model's (the block's) share only theta.
+        first = rounds == 1
+        grow = first and seg.jump != "reset"
+        inside, fit, kept = _fit_round(
+            seg, t, y, u, times, theta0, fixed, fit, first, False, grow=grow
+        )
+        failure = kept if kept.startswith("failed") else failure
         if kept == "worse":  # the new instants made the fit worse: back to the last ones
             times = fit.switch_times
         if kept:
@@ -323,15 +482,20 @@ def _identify_events(seg, t, y, y_det, u, coefs, det, sigma, dwell, threshold, n
         new = _newton_events(kind, seg, t, u, fit, inside, 0.25 * half)
         moved = np.max(np.abs(new - inside)) if len(inside) else 0.0
         # The fitted trajectory may cross where the data showed no significant change
-        # (near the ends of the record): its events join the instants.
+        # (near the ends of the record): its events join the instants. One within half
+        # the dwell bound of an instant is that instant's event, which its Newton steps
+        # (of a limited size) are still moving towards: two events cannot be so close.
         extra = [
             tau
             for tau in _events(kind, t, fit.y_fit)
-            if (not len(new) or np.min(np.abs(new - tau)) > 0.5 * half)
+            if (not len(new) or np.min(np.abs(new - tau)) > 2 * half)
             and t[0] + 0.1 * half < tau < t[-1] - 0.1 * half
         ]
         times = np.sort(np.concatenate([new, extra]))
-        if moved < 1e-3 * dt and not extra:
+        # Instants moved towards one event are merged, for the same reason.
+        n_times = len(times)
+        times = _merge_close(times, 2 * half)
+        if moved < 1e-3 * dt and not extra and len(times) == n_times:
             break
     if fit is not None and len(times):
         # One start, and no previous fit to be worse than: judged by chance below.
@@ -349,20 +513,112 @@ def _identify_events(seg, t, y, y_det, u, coefs, det, sigma, dwell, threshold, n
         sigma,
         det.score,
     )
+
+    grow = seg.jump != "reset"
+    return _checked(name, seg, t, y, y_det, u, coefs, fit, fixed, sigma, failure, grow, times,
+                    det, rounds)  # fmt: skip
+
+
+def _checked(name, seg, t, y, y_det, u, coefs, fit, fixed, sigma, failure, grow, times, det,
+             rounds) -> Identification:  # fmt: skip
+    """The result of a stage-2 ``fit``, or stage 1's with ``refine_note``.
+
+    Stage 1's where :func:`_refine_note` finds that the fit cannot replace it.
+    """
+
+    def held():
+        """The residual with stage 1's values held (the nuisances fitted), or None."""
+        try:
+            theta1 = [coefs[k] for k in seg.theta]
+            return fit_segments(seg, t, y, u, fit.switch_times, theta1, free_times=False,
+                                fix_theta=True, grow=grow).rss  # fmt: skip
+        except RefineError:
+            return None
+
+    note = _refine_note(seg, fit, coefs, fixed, sigma, y_det, failure, held)
+    if note:  # stage 2 cannot do better than stage 1: its values are kept, and why
+        result = _result(name, coefs, None, times, sigma, det, rounds)
+        result.refine_note = note
+        return result
     return _result(name, coefs, fit, times, sigma, det, rounds)
 
 
-def _fit_round(seg, t, y, u, times, theta0, fixed, prev, first, free_times, time_window=None):
+def _merge_close(times: np.ndarray, gap: float) -> np.ndarray:
+    """``times`` (sorted) with each run of instants less than ``gap`` apart as its mean.
+
+    Measured (before extra events this close were left out): a pendulum fit's extra
+    extremum 0.41 s after a detected reversal (whose Newton steps of at most 0.19 s had
+    not reached it) and that reversal converged on one event, 0.17 s apart after two
+    rounds (dwell bound 3 s).
+    """
+    if len(times) < 2:
+        return times
+    groups = [[times[0]]]
+    for tau in times[1:]:
+        if tau - groups[-1][-1] < gap:
+            groups[-1].append(tau)
+        else:
+            groups.append([tau])
+    return np.array([float(np.mean(g)) for g in groups])
+
+
+DIVERGED = 3.0  # residual std / the data's noise std above which a fit may have diverged
+UNEXPLAINED = 0.1  # residual std / the data's std above which the fit has left the data
+
+
+def _refine_note(seg, fit, coefs, fixed, sigma, y, failure, held) -> str:
+    """Why the stage-2 ``fit`` cannot replace stage 1's ``coefs`` (one line; "" if it can).
+
+    It failed in every round (``failure``: :func:`_fit_round`'s last ``"failed: ..."``),
+    gave a non-finite value, did not move from stage 1 (every free unknown exactly as
+    started: a fit that cannot see them), or diverged: its residual std is over
+    :data:`DIVERGED` times the data's noise std ``sigma`` (floored at 1e-9 of ``y``'s
+    std, the rounding of a noise-free record; measured: diverged pendulum fits left
+    10-400 times) and either over :data:`UNEXPLAINED` of ``y``'s std (the fitted
+    trajectory has left the data: measured 0.5-1.5 where it had) or its residual sum
+    of squares is no lower than ``held()``'s, the fit with stage 1's values held. A
+    large residual alone can be the model's: a noise-free pendulum that sticks at
+    times left 1400 times its noise std and 1e-3 of its std, with a0 5e-3 closer
+    than stage 1.
+    """
+    if fit is None:
+        return f"stage 2 {failure or 'failed'} in every round"
+    free = [k for k in seg.theta if k not in fixed]
+    bad = [k for k in free if not math.isfinite(fit.theta[k])]
+    if bad:
+        return f"stage 2 gave {bad[0]} = {fit.theta[bad[0]]!r}"
+    if free and all(fit.theta[k] == coefs[k] for k in free):
+        return "the output-error fit did not move from stage 1's values"
+    spread = float(np.nanstd(y))
+    floor = max(sigma, 1e-9 * spread)
+    if fit.noise_std <= DIVERGED * floor:
+        return ""
+    why = f"{fit.noise_std / floor:.3g}x the data's noise std {sigma:.3g}"
+    if fit.noise_std > UNEXPLAINED * spread:
+        why += f" and {fit.noise_std / spread:.3g}x the data's std"
+    else:
+        rss1 = held()
+        if rss1 is None or fit.rss < rss1:
+            return ""
+        why += " and no lower than with stage 1's values held"
+    return f"the output-error fit diverged: its residual std {fit.noise_std:.3g} is {why}"
+
+
+def _fit_round(
+    seg, t, y, u, times, theta0, fixed, prev, first, free_times, time_window=None, grow=False
+):
     """One round's output-error fit at the instants ``times`` that lie inside the record.
 
     The ``first`` round tries the starts :data:`SPREAD`, later ones start from the
-    previous round's estimate alone. Other arguments as :func:`~.refine.fit_segments`
-    (``fixed``: its ``fix_theta``).
+    previous round's estimate alone; with ``grow`` one start, continued over growing
+    windows of the record (:func:`~.refine.fit_segments`' ``grow``, in place of the
+    spread). Other arguments as :func:`~.refine.fit_segments` (``fixed``: its
+    ``fix_theta``).
 
     Returns:
         ``(inside, fit, kept)``: the instants fitted at, the fit and ``""``; or, where the
-        fit fails (``"failed"``) or is :func:`_worse` than ``prev`` (``"worse"``), ``prev``
-        kept instead.
+        fit fails (``"failed: "`` and why) or is :func:`_worse` than ``prev``
+        (``"worse"``), ``prev`` kept instead.
     """
     inside = times[(times > t[0]) & (times < t[-1])]
     try:
@@ -375,11 +631,12 @@ def _fit_round(seg, t, y, u, times, theta0, fixed, prev, first, free_times, time
             theta0,
             free_times=free_times,
             time_window=time_window,
-            spread=SPREAD if first else (1.0,),
+            spread=SPREAD if first and not grow else (1.0,),
             fix_theta=fixed,
+            grow=grow,
         )
-    except RefineError:
-        return inside, prev, "failed"
+    except RefineError as exc:
+        return inside, prev, f"failed: {exc}"
     if _worse(fit, prev, len(t)):
         return inside, prev, "worse"
     return inside, fit, ""
@@ -411,14 +668,15 @@ def _newton_events(kind, seg, t, u, fit, taus, limit):
     tr = simulate(seg, theta, fit.x0, fit.eta, rel, fit.signs, dt, u, len(t))
     levels = [fit.x0[2], *fit.eta] if seg.jump == "level" else None
     out = []
-    for k, (tau, (yk, vk, _)) in enumerate(zip(rel, tr.after_switch, strict=True)):
+    for k, (tau, (yk, vk, _), (yb, vb, _)) in enumerate(
+        zip(rel, tr.after_switch, tr.before_switch, strict=True)
+    ):
         if kind == "extremum":
             uk = float(u[min(len(u) - 1, math.floor(tau / dt + 1e-9))])
             a = seg.acc(yk, vk, uk, theta, fit.signs[k])[0] + levels[k]
             step = vk / a if a else 0.0
-        else:
-            v_before = vk - fit.eta[k]
-            step = yk / v_before if v_before else 0.0
+        else:  # the zero of the segment before (a reset model's y restarts from 0)
+            step = yb / vb if vb else 0.0
         out.append(tau - float(np.clip(step, -limit, limit)))
     return np.array(out) + t[0]
 

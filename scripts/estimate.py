@@ -20,6 +20,7 @@ from impulsive_gym.estimators import (
 from impulsive_gym.estimators.refine import RefineError
 
 MODEL_CONSTANTS = {"rocking-block": ("alpha", "g")}  # known constants of a model, by name
+NOT_IDENTIFIABLE = 3  # the exit status when nothing identifiable was found
 
 
 def _fail(message: str) -> None:
@@ -129,13 +130,19 @@ def estimate(
 ) -> None:
     """Estimate MODEL's parameters from FILE, a CSV with columns t, y and optionally u.
 
-    Prints JSON: {"model", "stage", "params", "params_stage1", "switch_times",
-    "noise_std", "n_samples", "dt", "identifiable", "rel_stderr", "n_missing"}.
-    "params" is the refined estimate (stage 2) or the annihilation estimate
-    (--stage 1); "switch_times" [s, on FILE's time axis] are the detected instants and
-    "noise_std" the noise level estimated from the data (the fit's residual std at
-    stage 2). The switching instants need not be known. For bouncing-ball a non-zero
-    input column u makes the mass m identifiable and is then used.
+    Prints JSON: {"model", "stage", "status", "reason", "params", "params_stage1",
+    "switch_times", "noise_std", "n_samples", "dt", "identifiable", "rel_stderr",
+    "n_missing"}. "params" is the refined estimate (stage 2) or the annihilation
+    estimate (--stage 1); "switch_times" [s, on FILE's time axis] are the detected
+    instants and "noise_std" the noise level estimated from the data (the fit's residual
+    std at stage 2). The switching instants need not be known. For bouncing-ball a
+    non-zero input column u makes the mass m identifiable and is then used.
+
+    "status" is "ok", "refine_failed" (stage 2 failed, diverged or did not move:
+    "params" are stage 1's) or "not_identifiable" (no stage gave a finite, physical
+    estimate known to within 2 % relative standard error), with the "reason" in one
+    line, also written to stderr. Exit status: 0 when an estimate was found ("ok" or
+    "refine_failed"), 3 when nothing identifiable was found, 2 for bad input.
     """
     t, y, u = read_samples(file)
     dt = _uniform_dt(t)
@@ -180,35 +187,32 @@ def estimate(
     except (EstimatorInputError, RefineError) as exc:
         _fail(str(exc))
     final = result.stage1
-    if stage == 2 and result.fit is not None:
-        rel = {
-            k: result.stderr.get(k if k != "m" else "m_inv", math.nan) / abs(v) if v else math.nan
-            for k, v in result.params.items()
-        }
-        if "m" in result.params:  # d(1/m_inv) / m_inv: the same relative error
-            rel["m"] = result.stderr.get("m_inv", math.nan) * abs(result.params["m"])
-        rel = {k: v for k, v in rel.items() if k in final.params}
-    else:
-        rel = final.rel_stderr
+    rel = {k: v for k, v in result.rel_stderr.items() if k in final.params}
     params = {k: v for k, v in result.params.items() if k in final.params}
     click.echo(
         json.dumps(
             {
                 "model": model,
                 "stage": stage,
+                "status": result.status,
+                "reason": result.reason,
                 "params": {k: _finite_or_none(v) for k, v in params.items()},
                 "params_stage1": {k: _finite_or_none(v) for k, v in final.params.items()},
                 "switch_times": [t_first + float(v) for v in result.switch_times],
                 "noise_std": _finite_or_none(result.noise_std),
                 "n_samples": len(t),
                 "dt": dt,
-                "identifiable": final.identifiable,
+                "identifiable": result.status != "not_identifiable",
                 "rel_stderr": {k: _finite_or_none(v) for k, v in rel.items()},
                 "n_missing": final.n_missing,
             },
             indent=2,
         )
     )
+    if result.status != "ok":
+        click.echo(f"warning: {result.status}: {result.reason}", err=True)
+    if result.status == "not_identifiable":
+        raise SystemExit(NOT_IDENTIFIABLE)
 
 
 def _hold(u: np.ndarray) -> np.ndarray:

@@ -12,6 +12,8 @@ from impulsive_gym.scripts.main import cli
 KEYS = {
     "model",
     "stage",
+    "status",
+    "reason",
     "params",
     "params_stage1",
     "switch_times",
@@ -114,6 +116,7 @@ def test_estimate_recovers_the_simulated_parameter(tmp_path, model, env_id, args
     _, rows = read_rows(path)
     assert set(out) == KEYS
     assert out["model"] == model
+    assert (out["status"], out["reason"]) == ("ok", "")
     assert set(out["params"]) == {key}  # the ball's zero input column u: no mass estimate
     assert set(out["rel_stderr"]) == {key}
     assert out["n_samples"] == len(rows) == sidecar["steps"]
