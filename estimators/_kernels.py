@@ -525,7 +525,7 @@ FLOAT_ARRAYS = (
     "g_med", "g_sigma", "g_theta", "g_limit", "theta", "se", "value", "rel", "gamma",
     "zeta", "g_par", "alpha_tab", "omega", "power", "noise_gram", "fscalars", "w_q",
     "w_gv", "w_xb", "w_xf", "w_tv", "w_th", "w_ss", "w_v", "w_thp", "w_trig", "w_med",
-    "w_solve", "out", "blk_G", "T_G", "blk_gate", "T_gate",
+    "w_solve", "out", "blk_G", "T_G", "blk_gate", "T_gate", "w_blk",
 )  # fmt: skip
 # the int scalars, in order
 INT_SCALARS = (
@@ -689,6 +689,7 @@ def _process(ys, us, active, mode, every, diag, f_ring, b_ring, ia, fa, il, fl, 
     o_T_G = fl[39, 0]
     o_blk_gate = fl[40, 0]
     o_T_gate = fl[41, 0]
+    o_w_blk = fl[42, 0]
     xb = fa[o_xb : o_xb + s_xb]
     xf = fa[o_xf : o_xf + s_xf]
     d, n_switch, min_samples = ia[o_sc + 0], ia[o_sc + 1], ia[o_sc + 2]
@@ -728,8 +729,8 @@ def _process(ys, us, active, mode, every, diag, f_ring, b_ring, ia, fa, il, fl, 
         u = us[kk]
         n = ia[o_n_arr + i]
         if n > 0 and n % blk_L == 0:  # a block of the standard errors' scores ends
-            _fold_blocks(fa, i, P, n_groups, mG, mc, o_blk_G, o_T_G, o_blk_gate, o_T_gate,
-                         gate_on)  # fmt: skip
+            _fold_blocks(fa, i, P, n_groups, mG, mc, o_Gu, o_blk_G, o_T_G, o_g_acc, o_blk_gate,
+                         o_T_gate, gate_on)  # fmt: skip
         # 1. the held samples and the model functions
         if not math.isfinite(y):
             ia[o_n_missing + i] += 1
@@ -826,14 +827,6 @@ def _process(ys, us, active, mode, every, diag, f_ring, b_ring, ia, fa, il, fl, 
                 for b2 in range(b1, M):
                     fa[oG + a] += vb * fa[o_v + b2]
                     a += 1
-            if P == 1:  # the block's G too (the quartic's standard error)
-                ob = o_blk_G + i * mG
-                a = 0
-                for b1 in range(M):
-                    vb = fa[o_v + b1]
-                    for b2 in range(b1, M):
-                        fa[ob + a] += vb * fa[o_v + b2]
-                        a += 1
         # 6. the switch gate (:mod:`.gate`)
         if gate_on:
             if refresh:
@@ -884,7 +877,6 @@ def _process(ys, us, active, mode, every, diag, f_ring, b_ring, ia, fa, il, fl, 
                         for e in range(E):
                             acc += fa[po + p * E + e] * fa[po + r * E + e]
                         fa[o_g_acc + i * n_pairs + a] += acc
-                        fa[o_blk_gate + i * n_pairs + a] += acc
                         a += 1
                 ia[o_g_nacc + i] += 1
             for p in range(n_groups):
@@ -912,6 +904,8 @@ def _process(ys, us, active, mode, every, diag, f_ring, b_ring, ia, fa, il, fl, 
                 oa = o_g_acc + i * n_pairs
                 ob = o_blk_gate + i * n_pairs
                 ot = o_T_gate + i * mTc
+                for a in range(n_pairs):  # the current block's Gram: acc less its start
+                    fa[o_w_blk + a] = fa[oa + a] - fa[ob + a]
                 _gate_solve(
                     fa[oa : oa + n_pairs],
                     ia[o_g_nacc + i],
@@ -920,7 +914,7 @@ def _process(ys, us, active, mode, every, diag, f_ring, b_ring, ia, fa, il, fl, 
                     fa[o_th : o_th + P],
                     fa[o_ss : o_ss + P],
                     fa[o_w_solve : o_w_solve + s_w_solve],
-                    fa[ob : ob + n_pairs],
+                    fa[o_w_blk : o_w_blk + n_pairs],
                     fa[ot : ot + mTc],
                 )
             elif P == 1:
@@ -944,9 +938,10 @@ def _process(ys, us, active, mode, every, diag, f_ring, b_ring, ia, fa, il, fl, 
                         # the blocks' scores m'^T G_b m (m = (1, x, x^2)), their sum of
                         # squares over the normal squared: the sandwich variance
                         w1, w2, w3, w4, w5 = 1.0, 2.0 * x, x, 3.0 * x * x, 2.0 * x * x * x
-                        ob = o_blk_G + i * mG
-                        s_cur = (w1 * fa[ob + 1] + w2 * fa[ob + 2] + w3 * fa[ob + 3]
-                                 + w4 * fa[ob + 4] + w5 * fa[ob + 5])  # fmt: skip
+                        ob = o_blk_G + i * mG  # G at the current block's start
+                        s_cur = (w1 * (g1 - fa[ob + 1]) + w2 * (g2 - fa[ob + 2])
+                                 + w3 * (g3 - fa[ob + 3]) + w4 * (g4 - fa[ob + 4])
+                                 + w5 * (g5 - fa[ob + 5]))  # fmt: skip
                         ot = o_T_G + i * mTG
                         wv = (0.0, w1, w2, w3, w4, w5)
                         bsum = s_cur * s_cur
@@ -1030,7 +1025,8 @@ def _process(ys, us, active, mode, every, diag, f_ring, b_ring, ia, fa, il, fl, 
 
 
 @njit(cache=True)
-def _fold_blocks(fa, i, P, ng, mG, mc, o_blk_G, o_T_G, o_blk_gate, o_T_gate, gate_on):
+def _fold_blocks(fa, i, P, ng, mG, mc, o_G, o_blk_G, o_T_G, o_acc, o_blk_gate, o_T_gate,
+                 gate_on):  # fmt: skip
     """Close stream ``i``'s block (``blk_L`` samples) for the sandwich standard errors.
 
     The equations of nearby samples share noise (each filters a whole support), so the
@@ -1041,30 +1037,36 @@ def _fold_blocks(fa, i, P, ng, mG, mc, o_blk_G, o_T_G, o_blk_gate, o_T_gate, gat
     unknown's quartic: ``m'^T G_b m``) in the block's Gram, so the products of the
     Gram's entries are summed here and the score is formed at the solve, at the final
     ``theta``: ``T_G += G_b G_b^T`` (``P = 1``), ``T_gate += c c^T`` with
-    ``c = (C_b[p, q])_{p >= 1, q}``; the block's Grams are then zeroed.
+    ``c = (C_b[p, q])_{p >= 1, q}``. A block's Gram is the running one less its value at
+    the block's start (``blk_G``, ``blk_gate``: no cost a sample), which then moves on.
     """
     if P == 1:
+        og = o_G + i * mG
         ob = o_blk_G + i * mG
         ot = o_T_G + i * (mG * (mG + 1) // 2)
         a = 0
         for e1 in range(mG):
+            d1 = fa[og + e1] - fa[ob + e1]
             for e2 in range(e1, mG):
-                fa[ot + a] += fa[ob + e1] * fa[ob + e2]
+                fa[ot + a] += d1 * (fa[og + e2] - fa[ob + e2])
                 a += 1
         for e in range(mG):
-            fa[ob + e] = 0.0
+            fa[ob + e] = fa[og + e]
     if gate_on:
         n_pairs = ng * (ng + 1) // 2
+        oa = o_acc + i * n_pairs
         ob = o_blk_gate + i * n_pairs
         ot = o_T_gate + i * (mc * (mc + 1) // 2)
         a = 0
         for e1 in range(mc):
-            v1 = fa[ob + _upper(ng, e1 // ng + 1, e1 % ng)]
+            k1 = _upper(ng, e1 // ng + 1, e1 % ng)
+            d1 = fa[oa + k1] - fa[ob + k1]
             for e2 in range(e1, mc):
-                fa[ot + a] += v1 * fa[ob + _upper(ng, e2 // ng + 1, e2 % ng)]
+                k2 = _upper(ng, e2 // ng + 1, e2 % ng)
+                fa[ot + a] += d1 * (fa[oa + k2] - fa[ob + k2])
                 a += 1
         for e in range(n_pairs):
-            fa[ob + e] = 0.0
+            fa[ob + e] = fa[oa + e]
 
 
 @njit(cache=True, inline="always")

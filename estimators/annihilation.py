@@ -565,6 +565,7 @@ class AnnihilationEstimator:
             "T_G": np.zeros((N, (m * (m + 1) // 2) * (m * (m + 1) // 2 + 1) // 2 if P == 1 else 1)),
             "blk_gate": np.zeros((N, ng * (ng + 1) // 2)),
             "T_gate": np.zeros((N, P * ng * (P * ng + 1) // 2)),
+            "w_blk": np.zeros(ng * (ng + 1) // 2),
         }  # fmt: skip
         self._I, self._LI, self._iv = K.arena(ints, K.INT_ARRAYS, np.int64)
         self._F, self._LF, self._fv = K.arena(floats, K.FLOAT_ARRAYS, np.float64)
