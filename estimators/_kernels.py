@@ -531,7 +531,7 @@ FLOAT_ARRAYS = (
 INT_SCALARS = (
     "d", "n_switch", "min_samples", "f_nsq", "b_nsq", "f_csq", "b_csq", "n_groups",
     "n_rows", "n_sq", "n_cols", "gate_on", "gate_S", "gate_lag", "gate_min", "top1",
-    "blk_L",
+    "blk_L", "positive",
 )  # fmt: skip
 FLOAT_SCALARS = ("half_dt", "rtol", "dt", "c2")
 
@@ -703,6 +703,7 @@ def _process(ys, us, active, mode, every, diag, f_ring, b_ring, ia, fa, il, fl, 
         ia[o_sc + 15],
     )
     blk_L = ia[o_sc + 16]
+    positive = ia[o_sc + 17] != 0  # every unknown a positive constant
     half_dt, rtol, dt, c2 = fa[o_fsc + 0], fa[o_fsc + 1], fa[o_fsc + 2], fa[o_fsc + 3]
     P = n_groups - 1
     E = n_sq * n_cols
@@ -978,7 +979,7 @@ def _process(ys, us, active, mode, every, diag, f_ring, b_ring, ia, fa, il, fl, 
                     fa[o_value + i * P + p] = math.inf
                 else:
                     fa[o_value + i * P + p] = x ** fa[o_power + p]
-                ok = ok and math.isfinite(x) and r < rtol
+                ok = ok and math.isfinite(x) and r < rtol and (x > 0 or not positive)
             ia[o_ident + i] = 1 if ok else 0
         # gamma and zeta of P(theta, t) on the square rows (eq. 25, 15)
         if solve or diag:

@@ -398,6 +398,8 @@ class AnnihilationEstimator:
             ``("m", -1.0)``: ``m = m_inv ** -1``); identity by default.
         identifiable_rtol: Relative standard error below which the estimate counts as
             identifiable.
+        positive: Every unknown is a positive physical constant (a rate, gravity,
+            ``1 / m``): an estimate ``<= 0`` is not identifiable, whatever its error.
         switch_gate: Threshold (in noise standard deviations) of the
             :class:`~.gate.SwitchGate`, whose entrywise equations of the windows without
             a switch replace the minors' estimate once it has accepted half a support of
@@ -415,6 +417,7 @@ class AnnihilationEstimator:
         identifiable_rtol: float = 0.02,
         switch_gate: float | None = None,
         n_streams: int = 1,
+        positive: bool = False,
     ) -> None:
         if not (0 < dt < math.inf):
             raise EstimatorInputError(f"dt must be finite and > 0 [s], actual value: {dt!r}")
@@ -455,6 +458,7 @@ class AnnihilationEstimator:
             alpha.check_annihilates(order)
         self.report = dict(report or {})
         self.identifiable_rtol = float(identifiable_rtol)
+        self.positive = bool(positive)
         self.min_samples = math.ceil(config.support / self.dt) + 1
         self.num = int(n_streams)
         self.design = _Design(model, config, self.dt, self.unknowns, tuple(known))
@@ -523,6 +527,7 @@ class AnnihilationEstimator:
             "gate_on": int(gate is not None), "gate_S": S, "gate_lag": lag,
             "gate_min": gate.min_accepted if gate else 1, "top1": d.top + 1,
             "blk_L": BLOCK_SUPPORTS * math.ceil(self.config.support / self.dt - 1e-9),
+            "positive": int(self.positive),
         }  # fmt: skip
         ints = {
             "n": zn, "n_missing": zn, "g_nacc": zn, "g_last": zn, "g_ntail": zn,

@@ -45,6 +45,7 @@ def _config_key(est: AnnihilationEstimator) -> dict[str, object]:
         "known unknowns": tuple(sorted(est.known)),
         "report": est.report,
         "identifiable_rtol": est.identifiable_rtol,
+        "positive": est.positive,
         "switch gate": None if est.switch_gate is None else est.switch_gate.threshold,
     }
 
@@ -87,7 +88,7 @@ class BatchAnnihilationEstimator(AnnihilationEstimator):
         super().__init__(
             first.model, first.config, first.dt, known=first.known or None,
             report=first.report or None, identifiable_rtol=first.identifiable_rtol,
-            switch_gate=gate, n_streams=len(ests),
+            switch_gate=gate, n_streams=len(ests), positive=first.positive,
         )  # fmt: skip
         for i, e in enumerate(ests):
             if e is not first and (e.known != first.known or e.known_of(0) != first.known_of(0)):

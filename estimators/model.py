@@ -63,9 +63,7 @@ class Term:
             raise ValueError(f"g must be one of {sorted(G_FUNCTIONS)}, actual value: {self.g!r}")
         names = G_FUNCTIONS[self.g][1]
         if tuple(n for n, _ in self.params) != names:
-            raise ValueError(
-                f"g {self.g!r} takes the parameters {names}, actual: {self.params!r}"
-            )
+            raise ValueError(f"g {self.g!r} takes the parameters {names}, actual: {self.params!r}")
         if isinstance(self.order, bool) or not isinstance(self.order, int) or self.order < 0:
             raise ValueError(f"order must be an integer >= 0, actual value: {self.order!r}")
         if isinstance(self.coef, str):

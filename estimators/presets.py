@@ -260,6 +260,7 @@ def make_estimator(
         raise ValueError(
             f"switch_gate must be a bool or a finite number > 0, actual value: {gate!r}"
         )
+    # every preset's unknown is a positive constant: a, g, 1 / m, p^2, a0
     return AnnihilationEstimator(
-        model, config, dt, known=known or None, report=report, switch_gate=gate
+        model, config, dt, known=known or None, report=report, switch_gate=gate, positive=True
     )

@@ -150,7 +150,7 @@ def online_cost(env_id: str, seconds: float, num_envs: int) -> tuple[float, floa
     many = AnnihilationEstimator(
         one.model, one.config, one.dt, known=one.known or None, report=one.report or None,
         switch_gate=None if one.switch_gate is None else one.switch_gate.threshold,
-        n_streams=num_envs,
+        n_streams=num_envs, positive=one.positive,
     )  # fmt: skip
     shift = np.arange(num_envs) % 97  # the streams at other points of the record
     for k in range(rise):

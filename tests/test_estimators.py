@@ -17,6 +17,7 @@ from impulsive_gym.estimators import (
     bspline_bank,
     make_estimator,
 )
+from impulsive_gym.estimators.annihilation import AnnihilationEstimator
 from impulsive_gym.estimators.presets import MODELS, check_support, design
 
 
@@ -321,3 +322,18 @@ def test_reported_and_model_values_are_inverse():
     assert model_values({"g": 9.81, "m": 2.0}) == {"g": 9.81, "m_inv": 0.5}
     assert reported_values({"m_inv": 0.0}) == {"m": math.inf}
     assert model_values(reported_values({"m_inv": 0.25})) == {"m_inv": 0.25}
+
+
+def test_a_preset_estimate_of_the_wrong_sign_is_not_identifiable():
+    """A ball record that accelerates upwards: g = -1, known to 0.2 %, is not a plant's
+    gravity (the presets' unknowns are positive constants)."""
+    dt = 0.01
+    t = np.arange(1500) * dt
+    y = 1.0 + 0.5 * t**2  # y'' = +1: g = -1
+    preset = make_estimator("bouncing-ball", dt, switch_gate=False)
+    final = preset.run(t, y).final
+    assert final.params["g"] == pytest.approx(-1.0, rel=1e-3)
+    assert final.rel_stderr["g"] < 0.01
+    assert preset.positive and not final.identifiable
+    plain = AnnihilationEstimator(preset.model, preset.config, dt)  # no sign known
+    assert plain.run(t, y).final.identifiable
