@@ -499,6 +499,7 @@ class AnnihilationEstimator:
         d, N = self.design, self.num
         stages = self.config.filt.order + 1
         m = len(d.monomials)
+        mG = m * (m + 1) // 2  # G's upper triangle
         P = len(self.unknowns)
         gate = self.switch_gate
         width = d.n_groups * len(d.rows) * d.n_cols
@@ -548,7 +549,7 @@ class AnnihilationEstimator:
         n_taps = max(len(f_taps), len(b_taps), 1)
         floats = {
             "last_y": np.zeros(N), "last_u": np.zeros(N),
-            "G": np.zeros((N, m * (m + 1) // 2)),
+            "G": np.zeros((N, mG)),
             "f_w": np.tile(fw, (N, 1)), "b_w": np.tile(bw, (N, 1)),
             "g_acc": np.zeros((N, ng * (ng + 1) // 2)), "g_pend": np.zeros((N, lag, ng * E)),
             "g_tail": np.zeros((N, 4)), "g_block": np.zeros((N, S)),
@@ -566,8 +567,8 @@ class AnnihilationEstimator:
             "w_v": np.zeros(m), "w_thp": np.zeros(P), "w_trig": np.zeros(2 * len(omegas) + 1),
             "w_med": np.zeros(K.NOISE_SUPPORTS), "w_solve": np.zeros(K.workspace_size(ng)),
             "out": np.zeros((N, 2 * P + 6)),
-            "blk_G": np.zeros((N, m * (m + 1) // 2)),
-            "T_G": np.zeros((N, (m * (m + 1) // 2) * (m * (m + 1) // 2 + 1) // 2 if P == 1 else 1)),
+            "blk_G": np.zeros((N, mG)),
+            "T_G": np.zeros((N, mG * (mG + 1) // 2 if P == 1 else 1)),  # the quartic's
             "blk_gate": np.zeros((N, ng * (ng + 1) // 2)),
             "T_gate": np.zeros((N, P * ng * (P * ng + 1) // 2)),
             "w_blk": np.zeros(ng * (ng + 1) // 2),

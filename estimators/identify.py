@@ -125,11 +125,16 @@ def identify(
         The identification; its ``status`` says whether to trust it (see
         :class:`Identification`).
     """
+    if stage not in (1, 2):
+        raise ValueError(f"stage must be 1 or 2, actual value: {stage!r}")
     with_input = _ball_input(u, with_input) if name == "bouncing-ball" else bool(with_input)
-    box: dict = {}
-    result = _identify(name, t, y, u, dwell, stage, with_input, threshold, alpha, g, known, box)
-    result.stage1 = box["stage1"]
-    _judge(result, box["rtol"], stage, box["var"], box["sigma"], box["start"], box["support"])
+    first = run_stage1(name, t, y, u, dwell, with_input, threshold, alpha, g, known)
+    if stage == 1:
+        result = _result(name, first.coefs, None, first.det.times, first.sigma, first.det, 1)
+    else:
+        result = run_stage2(first)
+    result.stage1 = first.stage1
+    _judge(result, first, stage)
     return result
 
 
@@ -147,42 +152,50 @@ def _ball_input(u: np.ndarray | None, with_input: bool | None) -> bool:
     return bool(with_input)
 
 
-# Every unknown the presets report is a positive physical constant: a rate [1/s]
-# (thermostat), gravity [m/s^2] and a mass [kg] (ball), p^2 [1/s^2] (block), g/l [1/s^2]
-# (pendulum).
 DWELL_BROKEN = 0.9  # the least gap between found switches that holds, in filter supports
 NO_SIGNAL = 4.0  # variance of y / noise variance below which the record holds no signal
 
 
 def unphysical(values: dict[str, float]) -> str:
-    """The first value that is not a finite positive number, as ``"g = -0.4"`` (or "")."""
+    """The first value that is not a finite positive number, as ``"g = -0.4"`` (or "").
+
+    Every unknown the presets report is a positive physical constant: a rate [1/s]
+    (thermostat), gravity [m/s^2] and a mass [kg] (ball), p^2 [1/s^2] (block), g/l
+    [1/s^2] (pendulum).
+    """
     for k, v in values.items():
         if not (math.isfinite(v) and v > 0):
             return f"{k} = {v:.6g}"
     return ""
 
 
-def _judge(result: Identification, rtol, stage, var, sigma, start, support) -> None:
+def _judge(result: Identification, first: StageOne, stage: int) -> None:
     """Set ``status``, ``reason`` and ``rel_stderr`` (:class:`Identification`).
 
-    ``var``, ``sigma``: the record's variance and its noise std estimated from the data
-    (a variance below :data:`NO_SIGNAL` noise variances is noise: nothing is
-    identifiable). ``start``: the record's first instant [s]; ``support``: the
-    filter's support [s], just under the dwell bound. Two switches found, after the
-    first support (the rise of the modulating functions, which annihilate what precedes
-    it), closer than :data:`DWELL_BROKEN` supports break the method's assumption (a
-    window then holds both): nothing is identifiable. Where stage 2 failed, ``params``
-    fall back to stage 1's.
+    From ``first`` (stage 1 and the record): a record whose variance is below
+    :data:`NO_SIGNAL` noise variances is noise, nothing is identifiable. Two switches
+    found, after the first filter support (the rise of the modulating functions, which
+    annihilate what precedes it), closer than :data:`DWELL_BROKEN` supports break the
+    method's assumption (a window then holds both): nothing is identifiable. Where
+    stage 2 failed, ``params`` fall back to stage 1's.
     """
+    rtol, sigma, support = first.rtol, first.sigma, first.filt.support
+    var = float(np.nanvar(first.y_det))
     signal = var / sigma**2 if sigma > 0 else math.inf
+    stage1 = result.stage1
+    rel1 = dict(stage1.rel_stderr) if stage1 is not None else {}
+
+    def to_stage1() -> None:
+        result.params = dict(result.params_stage1)
+        result.stderr = dict.fromkeys(result.params, math.nan)
+        result.rel_stderr = rel1
+
     times = np.sort(np.asarray(result.switch_times, dtype=float))
-    times = times[times >= start + support]
+    times = times[times >= float(first.t[0]) + support]
     gaps = np.diff(times)
     if len(gaps) and not gaps.min() >= DWELL_BROKEN * support:
         k = int(np.argmin(gaps))
-        result.rel_stderr = dict(result.stage1.rel_stderr) if result.stage1 is not None else {}
-        result.params = dict(result.params_stage1)
-        result.stderr = dict.fromkeys(result.params, math.nan)
+        to_stage1()
         result.status = "not_identifiable"
         result.reason = (
             f"switches found {gaps[k]:.3g} s apart (at {times[k]:.6g} s), closer than the "
@@ -190,8 +203,6 @@ def _judge(result: Identification, rtol, stage, var, sigma, start, support) -> N
             "dwell, or cut the record where the switches crowd"
         )
         return
-    stage1 = result.stage1
-    rel1 = dict(stage1.rel_stderr) if stage1 is not None else {}
     ok1 = stage1 is not None and stage1.identifiable and not unphysical(stage1.params)
     why1 = "" if ok1 else _not_identifiable(result.params_stage1, rel1, rtol, "stage 1")
     if not signal >= NO_SIGNAL:
@@ -213,9 +224,7 @@ def _judge(result: Identification, rtol, stage, var, sigma, start, support) -> N
         bad = unphysical(result.params)
         problem = f"the fit gave {bad}" if bad else ""
     if problem:
-        result.params = dict(result.params_stage1)
-        result.stderr = dict.fromkeys(result.params, math.nan)
-        result.rel_stderr = rel1
+        to_stage1()
         if ok1:
             result.status, result.reason = "refine_failed", f"{problem}; stage 1 reported"
         else:
@@ -248,21 +257,6 @@ def _not_identifiable(values, rel, rtol, stage) -> str:
         if not r < rtol:
             return f"{stage}'s {k} has a relative standard error of {r:.3g} (>= {rtol:g})"
     return ""
-
-
-def _identify(name, t, y, u, dwell, stage, with_input, threshold, alpha, g, known, box):
-    if stage not in (1, 2):
-        raise ValueError(f"stage must be 1 or 2, actual value: {stage!r}")
-    first = run_stage1(name, t, y, u, dwell, with_input, threshold, alpha, g, known)
-    box["stage1"] = first.stage1
-    box["rtol"] = first.rtol
-    box["var"] = float(np.nanvar(first.y_det))
-    box["sigma"] = first.sigma
-    box["start"] = float(first.t[0])
-    box["support"] = first.filt.support
-    if stage == 1:
-        return _result(name, first.coefs, None, first.det.times, first.sigma, first.det, 1)
-    return run_stage2(first)
 
 
 @dataclasses.dataclass

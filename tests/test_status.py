@@ -10,7 +10,7 @@ from click.testing import CliRunner
 
 from impulsive_gym.envs.rollout import rollout
 from impulsive_gym.estimators import identify
-from impulsive_gym.estimators.identify import _judge, _refine_note, unphysical
+from impulsive_gym.estimators.identify import _judge, _refine_note, run_stage1, unphysical
 from impulsive_gym.estimators.segments import segment_model
 from impulsive_gym.scripts.main import cli
 
@@ -102,22 +102,22 @@ def test_a_fit_that_fails_does_not_move_or_diverges_is_not_used():
     assert "no lower than with stage 1" in note(loose, held=lambda: 0.5 * loose.rss)
 
 
-def _rejudge(r, **changes):
-    var = float(np.var(r.fit.y_fit)) + r.noise_std_data**2
+def _rejudge(first, r, **changes):
     r = dataclasses.replace(r, **changes)
-    _judge(r, 0.02, 2, var, r.noise_std_data, 0.0, 0.45)
+    _judge(r, first, 2)
     return r
 
 
 def test_a_refine_note_or_an_unphysical_fit_falls_back_to_stage_one():
-    _, _, good = _good()
+    t, y, good = _good()
+    first = run_stage1("bouncing-ball", t, y)
     one = good.params_stage1
-    noted = _rejudge(good, fit=None, refine_note="stage 2 failed: boom in every round")
+    noted = _rejudge(first, good, fit=None, refine_note="stage 2 failed: boom in every round")
     assert noted.status == "refine_failed" and noted.reason.startswith("stage 2 failed")
     assert noted.params == one and math.isnan(noted.stderr["g"])
-    failed = _rejudge(good, fit=None)
+    failed = _rejudge(first, good, fit=None)
     assert failed.status == "refine_failed" and "failed" in failed.reason
-    bad = _rejudge(good, params={"g": -0.5})
+    bad = _rejudge(first, good, params={"g": -0.5})
     assert bad.status == "refine_failed" and "g = -0.5" in bad.reason
     assert bad.params == one
 
