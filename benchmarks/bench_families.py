@@ -724,17 +724,20 @@ def _markdown(header: list[str], rows: list[list[str]]) -> str:
     return "\n".join(lines)
 
 
-PLANT_COLUMNS = [
-    "plant",
-    "records",
-    "skipped",
-    "failed",
+ERROR_COLUMNS = [  # the errors, in both tables
     "stage 1 err p50 [%]",
     "stage 1 err p90 [%]",
     "stage 2 err p50 [%]",
     "stage 2 err p90 [%]",
     "RMSE / CRLB_t",
     "median err / CRLB_t",
+]
+PLANT_COLUMNS = [
+    "plant",
+    "records",
+    "skipped",
+    "failed",
+    *ERROR_COLUMNS,
     "stage 2 err p90, status ok [%]",
     "RMSE / CRLB_t, status ok",
     "recall [%]",
@@ -753,12 +756,7 @@ PARAM_COLUMNS = [
     "plant",
     "param",
     "records",
-    "stage 1 err p50 [%]",
-    "stage 1 err p90 [%]",
-    "stage 2 err p50 [%]",
-    "stage 2 err p90 [%]",
-    "RMSE / CRLB_t",
-    "median err / CRLB_t",
+    *ERROR_COLUMNS,
     "RMSE / CRLB (instants known)",
     "rms(err/se) stage 2 (n)",
     "rms(err/se) stage 1 (n)",
