@@ -4,9 +4,9 @@ Every computation that runs once per sample is written here once, as a numba
 ``@njit(cache=True)`` function over the state arrays of ``N`` independent streams (one
 env: ``N = 1``; a vector env: one stream per copy; a whole record: one stream, sample
 after sample). :class:`~.annihilation.AnnihilationEstimator` owns the arrays, checks the
-input and calls :func:`core_step` (one sample of every active stream) or
-:func:`core_run` (many samples of one stream); both run :func:`_process`, so online,
-batch and vector give the same numbers by construction.
+input and calls :func:`process` (one sample of every active stream, or many samples of
+one stream, by its control words), so online, batch and vector give the same numbers
+by construction.
 
 Per sample and stream (seed notation, :mod:`.annihilation`):
 
@@ -333,7 +333,13 @@ def workspace_size(n_groups: int) -> int:
     return 3 * M * M + 2 * M * P + 5 * P * P + 4 * M + 8 * P + n_groups * n_groups + 8
 
 
-@njit(cache=True)
+# the small solvers' helpers are called with constant offsets: their signatures, given,
+# keep numba from compiling one version per constant (Literal[int] arguments)
+_OFFSETS_4 = "void(float64[::1], int64, float64[::1], int64)"
+_OFFSETS_7 = "void(float64[::1], int64, int64, int64, int64, int64, int64)"
+
+
+@njit(_OFFSETS_4, cache=True)
 def _expand(Gu, M, w, og):
     """The symmetric ``(M, M)`` matrix of an upper triangle ``Gu``, into ``w[og:]``."""
     a = 0
@@ -365,7 +371,7 @@ def _phi_jac(w, oth, monos, P, ophi, ojac):
             w[ojac + b * P + q - 1] += tp
 
 
-@njit(cache=True)
+@njit(_OFFSETS_7, cache=True)
 def _at_b(w, oa, rows, ca, ob, cb, oo):
     """``O = A^T B`` in the workspace: ``A`` ``(rows, ca)``, ``B`` ``(rows, cb)``, row-major."""
     for a in range(ca):
@@ -377,13 +383,44 @@ def _at_b(w, oa, rows, ca, ob, cb, oo):
 
 
 @njit(cache=True)
+def _newton_matrix(w, monos, P, ogphi, oH, oN):
+    """Newton's matrix of ``phi^T g phi`` (halved) into ``w[oN:]``; whether it is positive definite.
+
+    ``J^T g J`` (at ``w[oH:]``) plus the second-order term ``sum_b (g phi)_b d2 phi_b``:
+    ``phi_b = theta~_p theta~_q`` has the constant second derivatives 1 at ``(p, q)`` and
+    ``(q, p)`` (2 at ``(p, p)``). Gauss-Newton alone converges linearly where the
+    residual ``g phi`` is not zero (noisy data); Newton's step quadratically. Tested by
+    the pivots of its elimination (a copy, ``w[oN + P P:]``).
+    """
+    for e in range(P * P):
+        w[oN + e] = w[oH + e]
+    for b in range(monos.shape[0] // 2):
+        p, q = monos[2 * b], monos[2 * b + 1]
+        if p > 0 and q > 0:
+            w[oN + (p - 1) * P + q - 1] += w[ogphi + b]
+            w[oN + (q - 1) * P + p - 1] += w[ogphi + b]
+    oc = oN + P * P
+    for e in range(P * P):
+        w[oc + e] = w[oN + e]
+    for c in range(P):
+        piv = w[oc + c * P + c]
+        if not piv > 0:
+            return False
+        for r in range(c + 1, P):
+            f = w[oc + r * P + c] / piv
+            for j in range(c, P):
+                w[oc + r * P + j] -= f * w[oc + c * P + j]
+    return True
+
+
+@njit(cache=True)
 def minors_solve(Gu, monos, lin_index, n_eq, theta, se, w):
     """Minimise ``phi(theta)^T G phi(theta)`` over several unknowns (eq. 41-42).
 
     The linear least squares in the redundant vector of monomials (``phi_00 = 1``
-    fixed), then up to 8 Gauss-Newton steps on the quartic (stopping at a singular step
-    or at a step below rounding), on
-    ``G`` scaled by its largest entry. Standard errors
+    fixed), then up to 8 Newton steps on the quartic (Gauss-Newton's where the Hessian
+    is not positive definite; stopping at a singular step or at a step below rounding),
+    on ``G`` scaled by its largest entry. Standard errors
     ``sqrt(diag((J^T G J)^-1) f / n_eq)`` (inf where the normal matrix is singular).
 
     Args:
@@ -413,7 +450,8 @@ def minors_solve(Gu, monos, lin_index, n_eq, theta, se, w):
     oH = ogj + M * P
     ogr = oH + P * P
     ost = ogr + P
-    otail = ost + P
+    oN = ost + P  # Newton's matrix, then its factor (P, P) twice
+    otail = oN + 2 * P * P
     _expand(Gu, M, w, oG)
     scale = 0.0
     for v in Gu:
@@ -439,7 +477,9 @@ def minors_solve(Gu, monos, lin_index, n_eq, theta, se, w):
         _at_b(w, og, M, M, ojac, P, ogj)
         _at_b(w, ojac, M, P, ogphi, 1, ogr)
         _at_b(w, ojac, M, P, ogj, P, oH)
-        if not solve_small(w, oH, ogr, ost, P):
+        # Newton's step where its matrix is positive definite, else Gauss-Newton's
+        oS = oN if _newton_matrix(w, monos, P, ogphi, oH, oN) else oH
+        if not solve_small(w, oS, ogr, ost, P):
             break
         small = True
         for a in range(P):
@@ -456,17 +496,17 @@ def minors_solve(Gu, monos, lin_index, n_eq, theta, se, w):
         f += w[ophi + r] * w[ogphi + r]
     _at_b(w, oG, M, M, ojac, P, ogj)
     _at_b(w, ojac, M, P, ogj, P, oH)  # the normal matrix J^T G J
-    _diag_inverse(w, oH, P, f / n_eq, se, otail)
+    _diag_inverse(w, oH, P, f / n_eq, se, otail, -1)
 
 
 RANK_TOL = 1e-9  # least pivot of a unit-diagonal normal matrix that is not singular
 
 
-@njit(cache=True)
-def _diag_inverse(w, on, P, var, se, ow, ob=-1):
+@njit("void(float64[::1], int64, int64, float64, float64[::1], int64, int64)", cache=True)
+def _diag_inverse(w, on, P, var, se, ow, ob):
     """``se_a = sqrt(max((N^-1)_aa var, 0))``, ``N`` ``(P, P)`` at ``w[on:]``; inf if singular.
 
-    With ``ob >= 0`` the larger of that and the sandwich ``(N^-1 B N^-1)_aa``, ``B``
+    With ``ob >= 0`` (-1: none) the larger of that and the sandwich ``(N^-1 B N^-1)_aa``, ``B``
     ``(P, P)`` at ``w[ob:]``. ``w[ow : ow + P P + 2 P]`` is scratch.
     """
     oA, oe, ocol = ow, ow + P * P, ow + P * P + P
@@ -512,8 +552,8 @@ def _diag_inverse(w, on, P, var, se, ow, ob=-1):
 # A call from Python unboxes every argument (about 0.1 us per array) and a reshape in
 # compiled code costs a library call, so the estimator's arrays (but the two filter
 # rings) live in two flat arenas, one of int64 and one of float64, each array a 1-D
-# slice at a known offset (the layout table); multi-dimensional arrays are indexed by
-# hand, C order.
+# slice at a known offset (the layout, in the int arena's header: :func:`arenas`);
+# multi-dimensional arrays are indexed by hand, C order.
 
 INT_ARRAYS = (
     "n", "n_missing", "g_nacc", "g_last", "g_ntail", "g_nblock", "g_nmed", "ident",
@@ -536,27 +576,53 @@ INT_SCALARS = (
 FLOAT_SCALARS = ("half_dt", "rtol", "dt", "c2")
 
 
-def arena(arrays: dict, names: tuple[str, ...], dtype) -> tuple:
-    """Pack ``arrays`` (every name of ``names``) into one flat arena.
+_FL = 2 * len(INT_ARRAYS)  # the int arena's header: the int layout, then the float one
+_CTL = _FL + 2 * len(FLOAT_ARRAYS)  # then the control words
+CONTROL = ("mode", "every", "diag")  # what :func:`process` does (its doc)
+HEADER = _CTL + len(CONTROL)  # ints before the first int array
+
+
+def arenas(ints: dict, floats: dict) -> tuple:
+    """Pack the estimator's arrays into the two flat arenas of :func:`process`.
+
+    Args:
+        ints: Every name of :data:`INT_ARRAYS`, its array (int64).
+        floats: Every name of :data:`FLOAT_ARRAYS`, its array (float64).
 
     Returns:
-        ``(arena, layout, views)``: the flat array, the ``(len(names), 2)`` layout
-        (offset and size of each array) and ``{name: view}``, numpy views of the
-        arrays' own shapes into the arena.
+        ``(ia, fa, int_views, float_views)``: the arenas and ``{name: view}``, numpy
+        views of the arrays' own shapes into them. ``ia`` starts with the header: the
+        offset and size of each int array, of each float array, then the control words
+        (:data:`CONTROL`, set to one sample of each stream: 0, 1, 0).
     """
-    shapes = [np.shape(arrays[name]) for name in names]
-    sizes = [int(np.prod(shape, dtype=np.int64)) for shape in shapes]
-    flat = np.zeros(max(sum(sizes), 1), dtype=dtype)
-    layout = np.zeros((len(names), 2), dtype=np.int64)
-    views = {}
-    off = 0
-    for k, name in enumerate(names):
-        layout[k] = off, sizes[k]
-        view = flat[off : off + sizes[k]].reshape(shapes[k])
-        view[...] = arrays[name]
-        views[name] = view
-        off += sizes[k]
-    return flat, layout, views
+    shapes_i = [np.shape(ints[name]) for name in INT_ARRAYS]
+    shapes_f = [np.shape(floats[name]) for name in FLOAT_ARRAYS]
+    sizes_i = [int(np.prod(shape, dtype=np.int64)) for shape in shapes_i]
+    sizes_f = [int(np.prod(shape, dtype=np.int64)) for shape in shapes_f]
+    ia = np.zeros(HEADER + sum(sizes_i), dtype=np.int64)
+    fa = np.zeros(max(sum(sizes_f), 1), dtype=np.float64)
+    ia[_CTL : _CTL + 3] = 0, 1, 0
+    views: list[dict] = [{}, {}]
+    for k, (names, shapes, sizes, flat, base, start) in enumerate(
+        (
+            (INT_ARRAYS, shapes_i, sizes_i, ia, 0, HEADER),
+            (FLOAT_ARRAYS, shapes_f, sizes_f, fa, _FL, 0),
+        )
+    ):
+        source = ints if k == 0 else floats
+        off = start
+        for j, name in enumerate(names):
+            ia[base + 2 * j : base + 2 * j + 2] = off, sizes[j]
+            view = flat[off : off + sizes[j]].reshape(shapes[j])
+            view[...] = source[name]
+            views[k][name] = view
+            off += sizes[j]
+    return ia, fa, views[0], views[1]
+
+
+def control(ia: np.ndarray) -> np.ndarray:
+    """The control words of an int arena (:data:`CONTROL`), a writable view."""
+    return ia[_CTL:HEADER]
 
 
 # ------------------------------------------------------------------ one sample
@@ -577,119 +643,119 @@ def _add_taps(ring, n, d, ia, fa, o_taps, n_taps, o_cq, o_ct, n_comb, o_w, o_tv,
 
 
 @njit(cache=True)
-def _process(ys, us, active, mode, every, diag, f_ring, b_ring, ia, fa, il, fl, theta_out,
-             gamma_out, zeta_out, q_out):  # fmt: skip
+def process(ys, us, active, f_ring, b_ring, ia, fa, rows):
     """Samples through the steps 1-7 of the module doc, one after the other.
 
-    The arrays are read and written in the arenas at their offsets: a view or an
-    unpacked array costs a reference count increment and decrement each (measured: 3 us
-    for the estimator's ~60 arrays, the cost of several samples).
+    The one compiled entry of the estimator (the single, vector and batch paths call it
+    from Python: a compiled wrapper around it would be optimised and compiled again with
+    all of it inside). The arrays are read and written in the arenas at their offsets
+    (:func:`arenas`): a view or an unpacked array costs a reference count increment and
+    decrement each (measured: 3 us for the estimator's ~60 arrays, the cost of several
+    samples). The header's control words (:data:`CONTROL`) say what to do:
+
+    * ``mode`` 0: one sample of each stream ``k`` (``ys[k]``, the estimate after each);
+    * ``mode`` 1: the samples of stream 0, in order (the estimate at the sample indices
+      that ``every`` divides and at the last, written to ``rows``);
+    * ``diag`` (``mode`` 1): also build the rows of the rectangular pencil and
+      ``gamma``, ``zeta`` at every sample.
 
     Args:
         ys: Output samples (NaN: held at the previous one, 0 before the first).
         us: Input samples (NaN: held).
         active: ``mode`` 0: whether stream ``k`` takes its sample ``ys[k]``.
-        mode: 0: one sample of each stream ``k`` (the estimate after each); 1: the
-            samples of stream 0, in order (the estimate at the sample indices that
-            ``every`` divides and at the last, written to ``theta_out``; with ``diag``
-            also ``gamma_out``, ``zeta_out`` and the pencil of every row, ``q_out``).
-        every: See ``mode``.
-        diag: Also build the rows of the rectangular pencil and ``gamma``, ``zeta``.
         f_ring: The rings of the rise's bank, ``(N, N_filter + 1, C_full, depth)``.
         b_ring: The rings of the basis bank, ``(N, N_filter + 1, C_basis, depth)``.
-        ia: The int arena (:data:`INT_ARRAYS`).
+        ia: The int arena: its header (the layouts of both arenas, the control words),
+            then :data:`INT_ARRAYS`.
         fa: The float arena (:data:`FLOAT_ARRAYS`).
-        il: The int arena's layout (offset, size of each array).
-        fl: The float arena's layout.
-        theta_out: ``(n, P)`` (``mode`` 1).
-        gamma_out: ``(n,)`` (``mode`` 1 with ``diag``).
-        zeta_out: ``(n,)`` (``mode`` 1 with ``diag``).
-        q_out: ``(n, n_groups R J)`` (``mode`` 1 with ``diag``).
+        rows: ``mode`` 1: ``(n, P + 2 (+ n_groups R J with diag))``, per sample
+            ``theta``, ``gamma``, ``zeta`` (and the pencil ``Q``); ``mode`` 0: unused.
     """
     # offsets and sizes of the arrays in the arenas (no views: no reference counting)
-    o_n_arr = il[0, 0]
-    o_n_missing = il[1, 0]
-    o_g_nacc = il[2, 0]
-    o_g_last = il[3, 0]
-    o_g_ntail = il[4, 0]
-    o_g_nblock = il[5, 0]
-    o_g_nmed = il[6, 0]
-    o_ident = il[7, 0]
-    o_gated = il[8, 0]
-    o_g_code = il[9, 0]
-    s_g_code = il[9, 1]
-    o_f_label = il[10, 0]
-    s_f_label = il[10, 1]
-    o_f_j = il[11, 0]
-    o_f_m = il[12, 0]
-    o_b_label = il[13, 0]
-    s_b_label = il[13, 1]
-    o_b_trig = il[14, 0]
-    o_f_taps = il[15, 0]
-    s_f_taps = il[15, 1]
-    o_b_taps = il[16, 0]
-    s_b_taps = il[16, 1]
-    o_f_cq = il[17, 0]
-    s_f_cq = il[17, 1]
-    o_f_ct = il[18, 0]
-    o_b_cq = il[19, 0]
-    s_b_cq = il[19, 1]
-    o_b_ct = il[20, 0]
-    o_minors = il[21, 0]
-    s_minors = il[21, 1]
-    o_monos = il[22, 0]
-    s_monos = il[22, 1]
-    o_lin_index = il[23, 0]
-    s_lin_index = il[23, 1]
-    o_sc = il[24, 0]
-    o_last_y = fl[0, 0]
-    o_last_u = fl[1, 0]
-    o_Gu = fl[2, 0]
-    o_f_w = fl[3, 0]
-    o_b_w = fl[4, 0]
-    o_g_acc = fl[5, 0]
-    o_g_pend = fl[6, 0]
-    o_g_tail = fl[7, 0]
-    o_g_block = fl[8, 0]
-    o_g_med = fl[9, 0]
-    o_g_sigma = fl[10, 0]
-    o_g_theta = fl[11, 0]
-    o_g_limit = fl[12, 0]
-    o_theta = fl[13, 0]
-    o_se = fl[14, 0]
-    o_value = fl[15, 0]
-    o_rel = fl[16, 0]
-    o_gamma = fl[17, 0]
-    o_zeta = fl[18, 0]
-    o_g_par = fl[19, 0]
-    o_alpha_tab = fl[20, 0]
-    o_omega = fl[21, 0]
-    s_omega = fl[21, 1]
-    o_power = fl[22, 0]
-    o_noise_gram = fl[23, 0]
-    o_fsc = fl[24, 0]
-    o_q = fl[25, 0]
-    s_q = fl[25, 1]
-    o_gv = fl[26, 0]
-    o_xb = fl[27, 0]
-    s_xb = fl[27, 1]
-    o_xf = fl[28, 0]
-    s_xf = fl[28, 1]
-    o_tv = fl[29, 0]
-    o_th = fl[30, 0]
-    o_ss = fl[31, 0]
-    o_v = fl[32, 0]
-    o_th_prev = fl[33, 0]
-    o_trig = fl[34, 0]
-    o_w_med = fl[35, 0]
-    o_w_solve = fl[36, 0]
-    o_out = fl[37, 0]
-    s_w_solve = fl[36, 1]
-    o_blk_G = fl[38, 0]
-    o_T_G = fl[39, 0]
-    o_blk_gate = fl[40, 0]
-    o_T_gate = fl[41, 0]
-    o_w_blk = fl[42, 0]
+    o_n_arr = ia[0]
+    o_n_missing = ia[2]
+    o_g_nacc = ia[4]
+    o_g_last = ia[6]
+    o_g_ntail = ia[8]
+    o_g_nblock = ia[10]
+    o_g_nmed = ia[12]
+    o_ident = ia[14]
+    o_gated = ia[16]
+    o_g_code = ia[18]
+    s_g_code = ia[19]
+    o_f_label = ia[20]
+    s_f_label = ia[21]
+    o_f_j = ia[22]
+    o_f_m = ia[24]
+    o_b_label = ia[26]
+    s_b_label = ia[27]
+    o_b_trig = ia[28]
+    o_f_taps = ia[30]
+    s_f_taps = ia[31]
+    o_b_taps = ia[32]
+    s_b_taps = ia[33]
+    o_f_cq = ia[34]
+    s_f_cq = ia[35]
+    o_f_ct = ia[36]
+    o_b_cq = ia[38]
+    s_b_cq = ia[39]
+    o_b_ct = ia[40]
+    o_minors = ia[42]
+    s_minors = ia[43]
+    o_monos = ia[44]
+    s_monos = ia[45]
+    o_lin_index = ia[46]
+    s_lin_index = ia[47]
+    o_sc = ia[48]
+    o_last_y = ia[_FL + 0]
+    o_last_u = ia[_FL + 2]
+    o_Gu = ia[_FL + 4]
+    o_f_w = ia[_FL + 6]
+    o_b_w = ia[_FL + 8]
+    o_g_acc = ia[_FL + 10]
+    o_g_pend = ia[_FL + 12]
+    o_g_tail = ia[_FL + 14]
+    o_g_block = ia[_FL + 16]
+    o_g_med = ia[_FL + 18]
+    o_g_sigma = ia[_FL + 20]
+    o_g_theta = ia[_FL + 22]
+    o_g_limit = ia[_FL + 24]
+    o_theta = ia[_FL + 26]
+    o_se = ia[_FL + 28]
+    o_value = ia[_FL + 30]
+    o_rel = ia[_FL + 32]
+    o_gamma = ia[_FL + 34]
+    o_zeta = ia[_FL + 36]
+    o_g_par = ia[_FL + 38]
+    o_alpha_tab = ia[_FL + 40]
+    o_omega = ia[_FL + 42]
+    s_omega = ia[_FL + 43]
+    o_power = ia[_FL + 44]
+    o_noise_gram = ia[_FL + 46]
+    o_fsc = ia[_FL + 48]
+    o_q = ia[_FL + 50]
+    s_q = ia[_FL + 51]
+    o_gv = ia[_FL + 52]
+    o_xb = ia[_FL + 54]
+    s_xb = ia[_FL + 55]
+    o_xf = ia[_FL + 56]
+    s_xf = ia[_FL + 57]
+    o_tv = ia[_FL + 58]
+    o_th = ia[_FL + 60]
+    o_ss = ia[_FL + 62]
+    o_v = ia[_FL + 64]
+    o_th_prev = ia[_FL + 66]
+    o_trig = ia[_FL + 68]
+    o_w_med = ia[_FL + 70]
+    o_w_solve = ia[_FL + 72]
+    o_out = ia[_FL + 74]
+    s_w_solve = ia[_FL + 73]
+    o_blk_G = ia[_FL + 76]
+    o_T_G = ia[_FL + 78]
+    o_blk_gate = ia[_FL + 80]
+    o_T_gate = ia[_FL + 82]
+    o_w_blk = ia[_FL + 84]
+    mode, every, diag = ia[_CTL], ia[_CTL + 1], ia[_CTL + 2] != 0
     xb = fa[o_xb : o_xb + s_xb]
     xf = fa[o_xf : o_xf + s_xf]
     d, n_switch, min_samples = ia[o_sc + 0], ia[o_sc + 1], ia[o_sc + 2]
@@ -1017,12 +1083,12 @@ def _process(ys, us, active, mode, every, diag, f_ring, b_ring, ia, fa, il, fl, 
         fa[orow + 2 * P + 5] = ia[o_n_missing + i]
         if mode == 1:
             for p in range(P):
-                theta_out[kk, p] = fa[o_theta + p]
+                rows[kk, p] = fa[o_theta + p]
             if diag:
-                gamma_out[kk] = fa[o_gamma + 0]
-                zeta_out[kk] = fa[o_zeta + 0]
+                rows[kk, P] = fa[o_gamma + 0]
+                rows[kk, P + 1] = fa[o_zeta + 0]
                 for e in range(s_q):
-                    q_out[kk, e] = fa[o_q + e]
+                    rows[kk, P + 2 + e] = fa[o_q + e]
 
 
 @njit(cache=True)
@@ -1155,22 +1221,3 @@ def _gate_solve(acc, n_acc, n_groups, E, th, ss, w, blk, T):
                 w[oB + p2 * P + p1] += v
             a += 1
     _diag_inverse(w, o11c, P, max(rss, 0.0) / n_eq, ss, oscr, oB)
-
-
-# ------------------------------------------------------------------ drivers
-
-
-@njit(cache=True)
-def core_step(y, u, active, f_ring, b_ring, ia, fa, il, fl):
-    """One sample of every active stream ``i`` (``y[i]``, ``u[i]``): :func:`_process`."""
-    e1 = np.empty((0, 1))
-    e0 = np.empty(0)
-    _process(y, u, active, 0, 1, False, f_ring, b_ring, ia, fa, il, fl, e1, e0, e0, e1)
-
-
-@njit(cache=True)
-def core_run(y, u, every, diag, f_ring, b_ring, ia, fa, il, fl, theta_out, gamma_out, zeta_out,
-             q_out):  # fmt: skip
-    """Samples ``y[s]``, ``u[s]`` of stream 0, one after the other (:func:`_process`)."""
-    _process(y, u, np.ones(1, dtype=np.bool_), 1, every, diag, f_ring, b_ring, ia, fa, il, fl,
-             theta_out, gamma_out, zeta_out, q_out)  # fmt: skip

@@ -573,8 +573,8 @@ class AnnihilationEstimator:
             "T_gate": np.zeros((N, P * ng * (P * ng + 1) // 2)),
             "w_blk": np.zeros(ng * (ng + 1) // 2),
         }  # fmt: skip
-        self._I, self._LI, self._iv = K.arena(ints, K.INT_ARRAYS, np.int64)
-        self._F, self._LF, self._fv = K.arena(floats, K.FLOAT_ARRAYS, np.float64)
+        self._I, self._F, self._iv, self._fv = K.arenas(ints, floats)
+        self._ctl = K.control(self._I)
         iv, fv = self._iv, self._fv
         self._n, self._n_missing = iv["n"], iv["n_missing"]
         self._fw, self._bw, self._g_par, self._G = fv["f_w"], fv["b_w"], fv["g_par"], fv["G"]
@@ -589,7 +589,8 @@ class AnnihilationEstimator:
         self._u1 = np.zeros(1)
         self._f_ring = np.zeros((N, stages, len(d.signals), d.depth))
         self._b_ring = np.zeros((N, stages, len(d.basis), d.depth))
-        self._args = (self._f_ring, self._b_ring, self._I, self._F, self._LI, self._LF)
+        self._args = (self._f_ring, self._b_ring, self._I, self._F)
+        self._no_rows = np.empty((0, 1))
 
     # ------------------------------------------------------------------ state
 
@@ -819,7 +820,7 @@ class AnnihilationEstimator:
         """
         self._y1[0] = y
         self._u1[0] = u
-        K.core_step(self._y1, self._u1, self._all, *self._args)
+        K.process(self._y1, self._u1, self._all, *self._args, self._no_rows)
 
     def update_streams(
         self, y: np.ndarray, u: np.ndarray | None = None, active: np.ndarray | None = None
@@ -861,7 +862,7 @@ class AnnihilationEstimator:
                 raise EstimatorInputError(
                     f"u must have shape ({self.num},), actual shape: {u.shape}"
                 )
-        K.core_step(y, u, active, *self._args)
+        K.process(y, u, active, *self._args, self._no_rows)
 
     def run(
         self,
@@ -893,20 +894,33 @@ class AnnihilationEstimator:
         if n == 0:
             raise EstimatorInputError("no samples given")
         P = len(self.unknowns)
-        theta = np.full((n, P), np.nan)
-        gamma = np.full(n, np.nan)
-        zeta = np.full(n, np.nan)
-        q = np.zeros((n if diagnostics else 0, len(self._q)))
-        K.core_run(y, u, int(every), bool(diagnostics), *self._args, theta, gamma, zeta, q)
+        rows = self._run_rows(y, u, int(every), bool(diagnostics))
+        theta = rows[:, :P]
+        gamma = np.ascontiguousarray(rows[:, P])
+        zeta = np.ascontiguousarray(rows[:, P + 1])
         point = None
         if P == 1:
             point = np.full(n, np.nan)
             if diagnostics:
                 d = self.design
-                Q = q.T.reshape(d.n_groups, len(d.rows), d.n_cols, n)
+                Q = rows[:, P + 2 :].T.reshape(d.n_groups, len(d.rows), d.n_cols, n)
                 point = pointwise_eigenvalues(Q, d.n_square)
         values = self._reported(theta)
         return RunResult(t, self._params_of(values), point, gamma, zeta, self._estimate(0))
+
+    def _run_rows(self, y: np.ndarray, u: np.ndarray, every: int, diag: bool) -> np.ndarray:
+        """The samples of stream 0 through the kernel (:func:`~._kernels.process`).
+
+        Per sample ``theta``, ``gamma``, ``zeta`` and (``diag``) the pencil, a row each.
+        """
+        P = len(self.unknowns)
+        rows = np.full((len(y), P + 2 + (len(self._q) if diag else 0)), np.nan)
+        self._ctl[:] = 1, every, int(diag)
+        try:
+            K.process(y, u, self._all[:1], *self._args, rows)
+        finally:
+            self._ctl[:] = 0, 1, 0  # back to one sample of each stream
+        return rows
 
     def _reported(self, theta: np.ndarray) -> np.ndarray:
         out = theta.copy()
@@ -926,9 +940,8 @@ class AnnihilationEstimator:
         t, y, u = self._check(t, y, u)
         n = len(t)
         P = len(self.unknowns)
-        q = np.zeros((n, len(self._q)))
         every = n + int(self._n[0]) + 1  # no estimate but the last
-        K.core_run(y, u, every, True, *self._args, np.empty((n, P)), np.empty(n), np.empty(n), q)
+        q = self._run_rows(y, u, every, True)[:, P + 2 :]
         d = self.design
         Q = q.T.reshape(d.n_groups, len(d.rows), d.n_cols, n)
         return Q if all_rows else Q[:, : d.n_square]

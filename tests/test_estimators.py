@@ -117,6 +117,52 @@ def test_ball_with_a_force_gives_g_and_m():
     assert final.params["m"] == pytest.approx(1.0, rel=1e-3)
 
 
+def test_minors_solve_reaches_the_quartics_minimum_on_noisy_data():
+    """Several unknowns: the solve ends at a minimum of phi^T G phi (eq. 41-42).
+
+    On noisy data the residual G phi is not zero, so the test uses the full Hessian
+    (Gauss-Newton's matrix alone would call a point of slow progress converged).
+    """
+    from impulsive_gym.estimators import _kernels as K
+
+    rng = np.random.default_rng(0)
+    force = rng.uniform(-1, 1, 300).repeat(10)
+
+    def action(t, env):
+        return np.array([force[round(t / env.dt)]])
+
+    t, y, u, _env = env_samples("impulsive/BouncingBall-v0", 0.01, 29.99, {"y0": 5.0}, action)
+    y = y + 0.03 * rng.standard_normal(len(y))
+    est = make_estimator("bouncing-ball", 0.01, with_input=True, switch_gate=False)
+    est.run(t, y, u, every=len(t))
+    G = est.accumulator()
+    monos = est._iv["monos"].reshape(-1)
+    theta, se = np.zeros(2), np.zeros(2)
+    w = np.zeros(K.workspace_size(3))
+    K.minors_solve(est._G[0].copy(), monos, est._iv["lin_index"].copy(), 100.0, theta, se, w)
+    pairs = monos.reshape(-1, 2)
+    tt = np.r_[1.0, theta]
+    phi = np.array([tt[p] * tt[q] for p, q in pairs])
+    jac = np.zeros((len(pairs), 2))
+    for b, (p, q) in enumerate(pairs):
+        if p:
+            jac[b, p - 1] += tt[q]
+        if q:
+            jac[b, q - 1] += tt[p]
+    g = G / np.abs(G).max()
+    residual = g @ phi
+    gradient = jac.T @ residual  # half the gradient of phi^T g phi, and its Hessian:
+    hessian = jac.T @ g @ jac
+    for b, (p, q) in enumerate(pairs):
+        if p and q:
+            hessian[p - 1, q - 1] += residual[b]
+            hessian[q - 1, p - 1] += residual[b]
+    assert np.all(np.isfinite(theta)) and np.all(np.isfinite(se))
+    assert np.linalg.eigvalsh(hessian).min() > 0  # a minimum
+    # Newton's step to it is below 1e-9 of theta
+    assert np.abs(np.linalg.solve(hessian, gradient)).max() < 1e-9 * np.abs(theta).max()
+
+
 def noisy_thermostat(n=3000, seed=0):
     rng = np.random.default_rng(seed)
     t, y, _, _ = env_samples("impulsive/Thermostat-v0", 0.02, n * 0.02 - 0.02, {"y0": 2.5, "q0": 0})
