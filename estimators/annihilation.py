@@ -807,9 +807,11 @@ class AnnihilationEstimator:
             )
         n = self._n.item(0)
         expected = n * self.dt
-        if self._off_grid(t, expected):
+        if not abs(t - expected) <= 1e-6 * self.dt + 1e-9 * abs(expected):  # _off_grid's test
             raise self._grid_error(n, t, expected)
-        self.step(y, 0.0 if u is None else u)
+        self._y1[0] = y
+        self._u1[0] = 0.0 if u is None else u
+        K.process(self._y1, self._u1, self._all, *self._args, self._no_rows)
         return self._estimate(0)
 
     def step(self, y: float, u: float = 0.0) -> None:
