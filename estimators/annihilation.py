@@ -35,7 +35,7 @@ linear in the redundant vector of monomials ``tilde theta_p tilde theta_q`` (eq.
 The running estimate minimises ``sum_t sum_minors det^2``, i.e. ``phi^T G phi`` with
 ``phi`` the monomials and ``G = sum v v^T`` accumulated in O(1) per sample. One unknown:
 the exact minimiser of the quartic (a cubic's real roots). Several: the linear least
-squares in the redundant vector, then Gauss-Newton on the quartic. The pointwise
+squares in the redundant vector, then Newton steps on the quartic. The pointwise
 generalized eigenvalues of the square pencil (eq. 26; rows ``e = 0``), chosen by the
 smallest singular value of the rectangular one (rows ``e = 0, 1``; end of Sec. 4.4),
 and ``zeta``, ``gamma`` are kept as diagnostics. With a :class:`~.gate.SwitchGate`
