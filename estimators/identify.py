@@ -19,6 +19,7 @@ import math
 
 import numpy as np
 
+from ._kernels import INCREMENT_REACH
 from .annihilation import Estimate
 from .missed import add_missed
 from .presets import (
@@ -36,6 +37,7 @@ from .switching import (
     detect_switches,
     estimate_noise_std,
     level_crossings,
+    residual,
     velocity_reversals,
 )
 
@@ -46,6 +48,9 @@ EVENTS = {"friction-pendulum": "extremum", "rocking-block": "zero"}
 POLISH_WINDOW = 0.05  # how far the final fit may move an event, in half-windows
 POLISH_SIGNIFICANCE = 3.0  # stds of chi^2_K by which the freed instants must lower the RSS
 SPREAD = (1.0, 0.9, 1.1)  # the multi-start of the first round (later rounds start from it)
+REFIT_ROUNDS = 3  # matched-filter refits and detections after the first (stage 1's) one
+REFIT_CLIP = 4.0  # robust stds of the residual beyond which a sample holds a missed switch
+REFIT_MIN_WINDOWS = 2  # clean samples needed per unknown, in filter windows
 
 
 @dataclasses.dataclass
@@ -272,7 +277,10 @@ class StageOne:
         model: The model description of class (8).
         coefs: Stage 1's coefficients (the held ones at their given values).
         held: The held unknowns (model names).
-        det: The detection from stage 1's coefficients.
+        det: The detection from ``start``.
+        start: The detector's coefficients and stage 2's start: stage 1's, refitted
+            on the windows without a detected switch (:func:`refit_coefficients`)
+            for the matched-filter plants.
         sigma: The noise std estimated from the data.
         filt: Stage 1's filter.
         dwell: The dwell-time bound [s].
@@ -291,6 +299,7 @@ class StageOne:
     coefs: dict
     held: dict
     det: Detection
+    start: dict
     sigma: float
     filt: object
     dwell: float
@@ -338,6 +347,22 @@ def run_stage1(
     y_det = y if ok.all() else np.interp(np.arange(len(y)), np.flatnonzero(ok), y[ok])
     sigma = estimate_noise_std(y_det)
     det = detect_switches(model, coefs, t, y_det, u, filt, noise_std=sigma, threshold=threshold)
+    start = coefs
+    if name not in EVENTS:  # a matched filter: its coefficients refitted where it saw no switch
+        for _ in range(REFIT_ROUNDS):
+            refit = refit_coefficients(model, start, held, t, y_det, u, filt, det.times)
+            if refit is None:
+                break
+            start = refit
+            new = detect_switches(
+                model, start, t, y_det, u, filt, noise_std=sigma, threshold=threshold
+            )
+            same = len(new.times) == len(det.times) and np.all(
+                np.abs(new.times - det.times) < 0.25 * filt.support
+            )
+            det = new
+            if same:
+                break
     return StageOne(
         name,
         t,
@@ -348,6 +373,7 @@ def run_stage1(
         coefs,
         held,
         det,
+        start,
         sigma,
         filt,
         dwell,
@@ -356,6 +382,52 @@ def run_stage1(
         stage1,
         est.identifiable_rtol,
     )
+
+
+def refit_coefficients(model, coefs, held, t, y, u, filt, times) -> dict[str, float] | None:
+    """The matched filter's coefficients refitted on the samples whose window holds no switch.
+
+    The filtered residual ``r(t) = sum_l c_l (s^{n_l} h) * g_l(u, y)`` (eq. 14 with
+    ``alpha = 1``, :func:`~.switching.residual`) vanishes at the true coefficients on
+    every window without a switch, and is affine in the unknowns: ``r = r_0 + sum_p
+    theta_p r_p``. Its least squares over the samples whose window
+    ``(t - support, t]`` holds no detected instant (nor the record's start) gives the
+    coefficients; the samples beyond :data:`REFIT_CLIP` robust stds of the residual (a
+    switch the detector missed) are dropped and the fit is repeated once. For the ball
+    the unknowns multiply data-free signals (``h * 1``, ``h * u``): no errors in the
+    variables. Stage 1 estimates from windows that the gate judged, or from all of
+    them; on a short record with a weak input (the forced ball's ``1 / m``) that
+    estimate can be far off, and the detector that reads it then misses impacts or
+    finds the input's wiggles.
+
+    Returns:
+        The coefficients (``held`` ones unchanged), or None where too few samples
+        remain, the fit is singular or a value is not finite and positive.
+    """
+    free = [k for k in model.unknowns if k not in held]
+    if not free:
+        return None
+    dt = (t[-1] - t[0]) / (len(t) - 1)
+    base = {**coefs, **dict.fromkeys(free, 0.0)}
+    r0 = residual(model, base, y, u, dt, filt)
+    cols = [residual(model, {**base, k: 1.0}, y, u, dt, filt) - r0 for k in free]
+    n_win = math.ceil(filt.support / dt) + INCREMENT_REACH + 1  # samples a window reads
+    clean = np.ones(len(y), dtype=bool)
+    clean[:n_win] = False
+    for tau in np.asarray(times, dtype=float) - t[0]:
+        lo = max(math.floor(tau / dt), 0)
+        clean[lo : lo + n_win + 1] = False
+    A = np.stack(cols, axis=1)
+    for _ in range(2):
+        if clean.sum() < REFIT_MIN_WINDOWS * n_win * len(free):
+            return None
+        theta, *_ = np.linalg.lstsq(A[clean], -r0[clean], rcond=None)
+        res = r0 + A @ theta
+        scale = 1.4826 * np.median(np.abs(res[clean]))
+        clean &= np.abs(res) <= REFIT_CLIP * scale
+    if not np.all(np.isfinite(theta)) or not np.all(theta > 0):
+        return None  # every unknown of the matched-filter plants is a positive constant
+    return {**coefs, **{k: float(v) for k, v in zip(free, theta, strict=True)}}
 
 
 def run_stage2(first: StageOne) -> Identification:
@@ -371,7 +443,7 @@ def run_stage2(first: StageOne) -> Identification:
         result.stage1 = first.stage1
         return result
     free = True
-    theta0 = [coefs[k] for k in seg.theta]
+    theta0 = [first.start[k] for k in seg.theta]
     fit = None
     rounds = 0
     times = det.times
@@ -403,7 +475,7 @@ def run_stage2(first: StageOne) -> Identification:
         )  # fmt: skip
     times = fit.switch_times if fit else det.times
     result = _checked(name, seg, t, y, y_det, u, coefs, fit, sorted(held), sigma, failure,
-                      False, times, det, rounds)  # fmt: skip
+                      False, times, det, rounds, first.start)  # fmt: skip
     result.stage1 = first.stage1
     return result
 
@@ -514,10 +586,11 @@ def _identify_events(seg, t, y, y_det, u, coefs, det, sigma, dwell, threshold, n
 
 
 def _checked(name, seg, t, y, y_det, u, coefs, fit, fixed, sigma, failure, grow, times, det,
-             rounds) -> Identification:  # fmt: skip
+             rounds, start=None) -> Identification:  # fmt: skip
     """The result of a stage-2 ``fit``, or stage 1's with ``refine_note``.
 
-    Stage 1's where :func:`_refine_note` finds that the fit cannot replace it.
+    Stage 1's where :func:`_refine_note` finds that the fit cannot replace it;
+    ``start``: where the fit started (default: stage 1's ``coefs``).
     """
 
     def held():
@@ -529,7 +602,8 @@ def _checked(name, seg, t, y, y_det, u, coefs, fit, fixed, sigma, failure, grow,
         except RefineError:
             return None
 
-    note = _refine_note(seg, fit, coefs, fixed, sigma, y_det, failure, held)
+    start = coefs if start is None else start
+    note = _refine_note(seg, fit, start, fixed, sigma, y_det, failure, held)
     if note:  # stage 2 cannot do better than stage 1: its values are kept, and why
         result = _result(name, coefs, None, times, sigma, det, rounds)
         result.refine_note = note
@@ -561,11 +635,11 @@ UNEXPLAINED = 0.1  # residual std / the data's std above which the fit has left 
 
 
 def _refine_note(seg, fit, coefs, fixed, sigma, y, failure, held) -> str:
-    """Why the stage-2 ``fit`` cannot replace stage 1's ``coefs`` (one line; "" if it can).
+    """Why the stage-2 ``fit`` cannot replace stage 1 (one line; "" if it can).
 
     It failed in every round (``failure``: :func:`_fit_round`'s last ``"failed: ..."``),
-    gave a non-finite value, did not move from stage 1 (every free unknown exactly as
-    started: a fit that cannot see them), or diverged: its residual std is over
+    gave a non-finite value, did not move from where it started (``coefs``, every free
+    unknown exactly as started: a fit that cannot see them), or diverged: its residual std is over
     :data:`DIVERGED` times the data's noise std ``sigma`` (floored at 1e-9 of ``y``'s
     std, the rounding of a noise-free record; measured: diverged pendulum fits left
     10-400 times) and either over :data:`UNEXPLAINED` of ``y``'s std (the fitted
@@ -582,7 +656,7 @@ def _refine_note(seg, fit, coefs, fixed, sigma, y, failure, held) -> str:
     if bad:
         return f"stage 2 gave {bad[0]} = {fit.theta[bad[0]]!r}"
     if free and all(fit.theta[k] == coefs[k] for k in free):
-        return "the output-error fit did not move from stage 1's values"
+        return "the output-error fit did not move from its start"
     spread = float(np.nanstd(y))
     floor = max(sigma, 1e-9 * spread)
     if fit.noise_std <= DIVERGED * floor:

@@ -397,3 +397,36 @@ def test_velocity_reversals_of_a_noisy_swing():
     expected = expected[expected < t[-1] - 1.4]
     assert len(found) == len(expected)
     assert np.max(np.abs(found - expected)) < 0.1
+
+
+def test_the_matched_filters_coefficients_refit_exactly_on_noise_free_windows():
+    """Off the detected instants' windows the filtered residual is affine in (g, 1/m).
+
+    Free flight: exact. With a force, the env holds it over each sample period while the
+    filter integrates the samples as a smooth input: 1e-3, as stage 1 (test_estimators).
+    """
+    from impulsive_gym.estimators.identify import refit_coefficients
+
+    free = rollout("impulsive/BouncingBall-v0", 6.0, seed=0, options={"y0": 3.0}, dt=0.002)
+    model = model_description("bouncing-ball")
+    filt = design(model.order, 0.002, 0.9 * np.diff(free.switch_times).min(),
+                  *DESIGN["bouncing-ball"]).filt  # fmt: skip
+    out = refit_coefficients(model, {"g": 4.0}, {}, free.t, free.y_true, free.u, filt,
+                             free.switch_times)  # fmt: skip
+    assert out["g"] == pytest.approx(9.81, rel=1e-9)
+    rec = rollout("impulsive/BouncingBall-v0", 6.0, seed=0, options={"y0": 3.0},
+                  input_fn=lambda t: 2.0 * math.sin(3.0 * t), dt=0.002)  # fmt: skip
+    model = model_description("bouncing-ball", with_input=True)
+    filt = design(model.order, 0.002, 0.9 * np.diff(rec.switch_times).min(),
+                  *DESIGN["bouncing-ball"]).filt  # fmt: skip
+    bad = {"g": 4.0, "m_inv": 3.0}  # a stage 1 far off: the refit does not start from it
+    refit = refit_coefficients(model, bad, {}, rec.t, rec.y_true, rec.u, filt, rec.switch_times)
+    assert refit["g"] == pytest.approx(9.81, rel=1e-3)
+    assert refit["m_inv"] == pytest.approx(1.0, rel=1e-3)
+    held = refit_coefficients(
+        model, bad, {"m_inv": 3.0}, rec.t, rec.y_true, rec.u, filt, rec.switch_times
+    )
+    assert held["m_inv"] == 3.0  # held unknowns keep their values
+    # too few samples without a switch in their window: nothing to refit
+    dense = np.arange(rec.t[0], rec.t[-1], 0.5 * filt.support)
+    assert refit_coefficients(model, bad, {}, rec.t, rec.y_true, rec.u, filt, dense) is None
