@@ -1,7 +1,8 @@
 """``impulsive-gym bench --speed``: steps per second of every plant, as ratios to Gymnasium's.
 
 Everything is measured in one run on the machine at hand (timings on a shared machine
-vary run to run; the ratios measured together are what compare). References:
+vary run to run and drift within seconds; the ratios measured together are what
+compare, and each is measured interleaved with its reference, :func:`paired`). References:
 Gymnasium's ``Pendulum-v1`` through ``gymnasium.make`` (steps/s) and its numpy
 ``CartPoleVectorEnv`` at 64 and 256 copies (env-steps/s). For each plant: the analytic
 single env (``gymnasium.make``), the same with :class:`~impulsive_gym.envs.EstimatorWrapper`,
@@ -44,22 +45,58 @@ NOISE = 0.03  # noise std of the measured output (output units) in every measure
 BATCH_SAMPLES = 20_000  # samples of the record behind the batch estimator's rate
 STAGE2_SAMPLES = 5_000  # samples of each plant's record behind the stage-2 row
 STAGE2_LONG = (100_000, 0.001)  # samples and sample period [s] of the long pendulum record
+PAIRED_BLOCKS = 10  # interleaved blocks behind each ratio (:func:`paired`)
+
+
+class Meter:
+    """Calls of ``step(k)`` per second, measured in blocks (``k`` counts on across blocks).
+
+    ``per_call``: what one call counts (env-steps of a vector env, samples of a record).
+    """
+
+    def __init__(self, step: Callable[[int], Any], per_call: float = 1.0) -> None:
+        self.step, self.per_call, self.k = step, per_call, 0
+        start = time.perf_counter()
+        step(0)  # a warm-up call, which also sizes the clock checks
+        first = time.perf_counter() - start
+        self.k = 1
+        self.chunk = max(1, min(100, int(0.005 / max(first, 1e-9))))  # a check every ~5 ms
+
+    def rate(self, seconds: float) -> float:
+        """The rate over one block of at least ``seconds``."""
+        k0, start = self.k, time.perf_counter()
+        while True:
+            for _ in range(self.chunk):
+                self.step(self.k)
+                self.k += 1
+            elapsed = time.perf_counter() - start
+            if elapsed >= seconds:
+                return (self.k - k0) * self.per_call / elapsed
 
 
 def _rate(step: Callable[[int], Any], seconds: float) -> float:
     """Calls of ``step(k)`` per second, over at least ``seconds`` after a warm-up call."""
-    start = time.perf_counter()
-    step(0)
-    first = time.perf_counter() - start
-    chunk = max(1, min(100, int(0.01 / max(first, 1e-9))))  # check the clock every ~10 ms
-    k, start = 1, time.perf_counter()
-    while True:
-        for _ in range(chunk):
-            step(k)
-            k += 1
-        elapsed = time.perf_counter() - start
-        if elapsed >= seconds:
-            return (k - 1) / elapsed
+    return Meter(step).rate(seconds)
+
+
+def paired(reference: Meter, meter: Meter, seconds: float) -> tuple[float, float]:
+    """``meter``'s rate and its ratio to ``reference``'s, interleaved over ``seconds``.
+
+    :data:`PAIRED_BLOCKS` blocks of each, alternating (reference, measured, reference):
+    a shared machine's speed drifts by tens of percent within seconds, so each block's
+    ratio is taken to the mean of the reference blocks beside it, and the medians over
+    the blocks are returned.
+    """
+    block = seconds / PAIRED_BLOCKS
+    rates, ratios = [], []
+    before = reference.rate(0.5 * block)
+    for _ in range(PAIRED_BLOCKS):
+        rate = meter.rate(block)
+        after = reference.rate(0.5 * block)
+        rates.append(rate)
+        ratios.append(rate / (0.5 * (before + after)))
+        before = after
+    return float(np.median(rates)), float(np.median(ratios))
 
 
 def _actions(space: gym.Space, n: int, seed: int = 0) -> list[Any]:
@@ -69,8 +106,8 @@ def _actions(space: gym.Space, n: int, seed: int = 0) -> list[Any]:
     return [held[k // 10] for k in range(n)]
 
 
-def single_env_rate(env: gym.Env, seconds: float) -> float:
-    """Steps per second of one env under random input (reset when an episode ends)."""
+def single_env_meter(env: gym.Env) -> Meter:
+    """Steps of one env under random input (reset when an episode ends)."""
     actions = _actions(env.action_space, 1000)
     env.reset(seed=0)
 
@@ -79,18 +116,14 @@ def single_env_rate(env: gym.Env, seconds: float) -> float:
         if terminated or truncated:
             env.reset()
 
-    rate = _rate(step, seconds)
-    env.close()
-    return rate
+    return Meter(step)
 
 
-def vector_env_rate(env: gym.vector.VectorEnv, seconds: float) -> float:
-    """Env-steps per second of a vector env (its own autoreset) under random input."""
+def vector_env_meter(env: gym.vector.VectorEnv) -> Meter:
+    """Env-steps of a vector env (its own autoreset) under random input."""
     actions = _actions(env.action_space, 1000)
     env.reset(seed=0)
-    rate = _rate(lambda k: env.step(actions[k % 1000]), seconds) * env.num_envs
-    env.close()
-    return rate
+    return Meter(lambda k: env.step(actions[k % 1000]), env.num_envs)
 
 
 def _record(env_id: str, n: int, dt: float | None = None) -> tuple[Any, ...]:
@@ -114,8 +147,8 @@ def _record(env_id: str, n: int, dt: float | None = None) -> tuple[Any, ...]:
     return np.arange(n) * base.dt, np.asarray(y), np.asarray(u), base
 
 
-def batch_estimator_rate(env_id: str, seconds: float) -> float:
-    """Samples per second of the batch estimator on a record of ``BATCH_SAMPLES`` samples."""
+def batch_estimator_meter(env_id: str) -> Meter:
+    """Samples of the batch estimator, a record of ``BATCH_SAMPLES`` samples a call."""
     t, y, u, base = _record(env_id, BATCH_SAMPLES)
     est = make_estimator(base.model_name, base.dt, **base.estimator_kwargs())
     uses_input = est.model.uses_input
@@ -124,7 +157,7 @@ def batch_estimator_rate(env_id: str, seconds: float) -> float:
         est.reset()
         est.run(t, y, u if uses_input else None, every=len(t), diagnostics=False)
 
-    return _rate(run, seconds) * len(y)
+    return Meter(run, len(y))
 
 
 def online_cost(env_id: str, seconds: float, num_envs: int) -> tuple[float, float]:
@@ -218,44 +251,40 @@ def estimate_cli_seconds() -> tuple[float, float]:
 
 
 def speed_rows(seconds: float = 1.0, num_envs: int = 256) -> list[dict[str, Any]]:
-    """Every measurement: ``{"what", "rate", "unit", "reference", "ratio"}`` rows."""
-    pendulum = single_env_rate(gym.make("Pendulum-v1"), seconds)
-    cartpole = {
-        n: vector_env_rate(
-            gym.make_vec("CartPole-v1", num_envs=n, vectorization_mode="vector_entry_point"),
-            seconds,
+    """Every measurement: ``{"what", "rate", "unit", "reference", "ratio"}`` rows.
+
+    Each ratio is measured interleaved with its reference (:func:`paired`); the
+    references' own rows are a block of ``seconds`` each.
+    """
+    pendulum = single_env_meter(gym.make("Pendulum-v1"))
+    cartpoles = {
+        n: vector_env_meter(
+            gym.make_vec("CartPole-v1", num_envs=n, vectorization_mode="vector_entry_point")
         )
         for n in (64, 256)
     }
-    ref_vec = cartpole[256] if num_envs >= 256 else cartpole[64]
-    ref_vec_name = f"CartPoleVectorEnv x{256 if num_envs >= 256 else 64}"
+    ref_n = 256 if num_envs >= 256 else 64
+    ref_vec, ref_vec_name = cartpoles[ref_n], f"CartPoleVectorEnv x{ref_n}"
     rows = [
-        {"what": "Pendulum-v1 (gymnasium.make)", "rate": pendulum, "unit": "steps/s"},
-        {"what": "CartPoleVectorEnv x64", "rate": cartpole[64], "unit": "env-steps/s"},
-        {"what": "CartPoleVectorEnv x256", "rate": cartpole[256], "unit": "env-steps/s"},
-    ]
+        {"what": "Pendulum-v1 (gymnasium.make)", "rate": pendulum.rate(seconds),
+         "unit": "steps/s"},
+        {"what": "CartPoleVectorEnv x64", "rate": cartpoles[64].rate(seconds),
+         "unit": "env-steps/s"},
+        {"what": "CartPoleVectorEnv x256", "rate": cartpoles[256].rate(seconds),
+         "unit": "env-steps/s"},
+    ]  # fmt: skip
 
-    def row(what: str, rate: float, unit: str, ref: str, ref_rate: float) -> None:
-        rows.append(
-            {"what": what, "rate": rate, "unit": unit, "reference": ref, "ratio": rate / ref_rate}
-        )
+    def row(what: str, meter: Meter, unit: str, ref: str, reference: Meter) -> None:
+        rate, ratio = paired(reference, meter, seconds)
+        rows.append({"what": what, "rate": rate, "unit": unit, "reference": ref, "ratio": ratio})
 
     for info in ENVS:
         name = info.id.split("/")[1]
-        row(
-            f"{name} analytic",
-            single_env_rate(gym.make(info.id, noise_std=NOISE), seconds),
-            "steps/s",
-            "Pendulum-v1",
-            pendulum,
-        )
-        row(
-            f"{name} analytic + estimator",
-            single_env_rate(EstimatorWrapper(gym.make(info.id, noise_std=NOISE)), seconds),
-            "steps/s",
-            "Pendulum-v1",
-            pendulum,
-        )
+        row(f"{name} analytic", single_env_meter(gym.make(info.id, noise_std=NOISE)),
+            "steps/s", "Pendulum-v1", pendulum)  # fmt: skip
+        wrapped = EstimatorWrapper(gym.make(info.id, noise_std=NOISE))
+        row(f"{name} analytic + estimator", single_env_meter(wrapped), "steps/s",
+            "Pendulum-v1", pendulum)  # fmt: skip
         if info.vector_entry_point:
 
             def vec(info=info) -> gym.vector.VectorEnv:
@@ -266,35 +295,16 @@ def speed_rows(seconds: float = 1.0, num_envs: int = 256) -> list[dict[str, Any]
                     noise_std=NOISE,
                 )
 
-            row(
-                f"{name} vector x{num_envs}",
-                vector_env_rate(vec(), seconds),
-                "env-steps/s",
-                ref_vec_name,
-                ref_vec,
-            )
-            row(
-                f"{name} vector x{num_envs} + estimator",
-                vector_env_rate(VectorEstimatorWrapper(vec()), seconds),
-                "env-steps/s",
-                ref_vec_name,
-                ref_vec,
-            )
+            row(f"{name} vector x{num_envs}", vector_env_meter(vec()), "env-steps/s",
+                ref_vec_name, ref_vec)  # fmt: skip
+            row(f"{name} vector x{num_envs} + estimator",
+                vector_env_meter(VectorEstimatorWrapper(vec())), "env-steps/s", ref_vec_name,
+                ref_vec)  # fmt: skip
         if "pymunk" in info.backends:
-            row(
-                f"{name} pymunk",
-                single_env_rate(gym.make(info.id, backend="pymunk", noise_std=NOISE), seconds),
-                "steps/s",
-                "Pendulum-v1",
-                pendulum,
-            )
-        row(
-            f"{name} batch estimator",
-            batch_estimator_rate(info.id, seconds),
-            "samples/s",
-            "Pendulum-v1",
-            pendulum,
-        )
+            pym = gym.make(info.id, backend="pymunk", noise_std=NOISE)
+            row(f"{name} pymunk", single_env_meter(pym), "steps/s", "Pendulum-v1", pendulum)
+        row(f"{name} batch estimator", batch_estimator_meter(info.id), "samples/s",
+            "Pendulum-v1", pendulum)  # fmt: skip
         per_one, per_many = online_cost(info.id, seconds, num_envs)
         rows.append({"what": f"{name} online estimator, 1 stream", "rate": per_one,
                      "unit": "us/sample"})  # fmt: skip

@@ -209,3 +209,22 @@ def test_bench_refuses_options_its_mode_ignores(tmp_path, args, named):
     assert result.exit_code == 2
     assert f"{named} has no effect" in result.output
     assert not (tmp_path / "out").exists()  # refused before anything ran
+
+
+def test_paired_ratios_divide_by_the_reference_blocks_beside_each_block(monkeypatch):
+    """bench --speed's interleaved ratios, on a fake clock: reference 1 unit a call, 2 the other."""
+    from impulsive_gym.scripts import speed
+
+    clock = [0.0]
+    monkeypatch.setattr(speed.time, "perf_counter", lambda: clock[0])
+
+    def cost(units):
+        def step(_k):
+            clock[0] += units
+
+        return step
+
+    reference, slower = speed.Meter(cost(1e-4)), speed.Meter(cost(2e-4), per_call=3.0)
+    rate, ratio = speed.paired(reference, slower, 1.0)
+    assert ratio == pytest.approx(1.5, rel=1e-9)  # 3 counted a call, half the calls a second
+    assert rate == pytest.approx(3.0 / 2e-4, rel=1e-9)
