@@ -765,11 +765,17 @@ class AnnihilationEstimator:
         names = self.param_names
         row = self._out[i].tolist()
         k = 2 * len(names)
-        if k == 2:  # one unknown (dict literals: half the cost of dict(zip(...)))
+        # dict literals where they can be (measured: dict(zip(..., strict=True)) twice
+        # cost 1.9 us a sample, the literals 0.4 us, a comprehension in between)
+        if k == 2:
             params, rel = {names[0]: row[0]}, {names[0]: row[1]}
+        elif k == 4:
+            n0, n1 = names
+            params, rel = {n0: row[0], n1: row[1]}, {n0: row[2], n1: row[3]}
         else:
-            params = dict(zip(names, row[: k // 2], strict=True))
-            rel = dict(zip(names, row[k // 2 : k], strict=True))
+            P = k // 2
+            params = {name: row[p] for p, name in enumerate(names)}
+            rel = {name: row[P + p] for p, name in enumerate(names)}
         return Estimate(
             params,
             row[k + 2] != 0,
