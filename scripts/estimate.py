@@ -17,7 +17,10 @@ from impulsive_gym.estimators import (
     identify,
     make_estimator,
 )
+from impulsive_gym.estimators.presets import DEFAULT_DWELL
 from impulsive_gym.estimators.refine import RefineError
+
+from . import warmup
 
 MODEL_CONSTANTS = {"rocking-block": ("alpha", "g")}  # known constants of a model, by name
 NOT_IDENTIFIABLE = 3  # the exit status when nothing identifiable was found
@@ -157,6 +160,10 @@ def estimate(
     with_input = (
         model == "bouncing-ball" and u is not None and bool(np.any(np.isfinite(u) & (u != 0)))
     )
+    if model in MODELS and (dwell is None or dwell > 0):  # stage 2 compiles beside stage 1
+        model_kw = {"with_input": with_input, "alpha": constants.get("alpha", 0.25),
+                    "g": constants.get("g", 9.81)}  # fmt: skip
+        warmup.spawn(model, file, DEFAULT_DWELL[model] if dwell is None else dwell, model_kw)
     try:
         est = make_estimator(
             model, dt, dwell=dwell, known=values or None, with_input=with_input, **constants

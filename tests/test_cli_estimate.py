@@ -364,3 +364,30 @@ def test_bad_stage_is_refused(tmp_path):
     result = invoke("estimate", "bouncing-ball", path, "--stage", 3)
     assert result.exit_code == 2
     assert "--stage" in result.output
+
+
+# --------------------------------------------------------------------- warm-up
+
+
+def test_the_warm_up_runs_stage_2_on_the_record_and_respects_its_switches(
+    thermostat, tmp_path, monkeypatch
+):
+    """``estimate``'s background compilation: stage 2 runs; nothing spawns when told not to."""
+    from impulsive_gym.scripts import warmup
+
+    path, _ = thermostat
+    kw = {"with_input": False, "alpha": 0.25, "g": 9.81}
+    warmup.compile_stage2("thermostat", path, 1.0, kw)  # detection and stage 2, no error
+    assert not warmup.cold()  # the detector is in numba's cache now
+    monkeypatch.setattr(warmup, "cold", lambda: True)  # as on a fresh install
+    monkeypatch.setenv("IMPULSIVE_GYM_NO_WARMUP", "1")
+    assert warmup.spawn("thermostat", path, 1.0, kw) is None
+    monkeypatch.delenv("IMPULSIVE_GYM_NO_WARMUP")
+    monkeypatch.setattr(warmup, "lock_path", lambda: tmp_path / "warmup.lock")
+    (tmp_path / "warmup.lock").touch()  # another warm-up is running
+    assert warmup.spawn("thermostat", path, 1.0, kw) is None
+    # a bad record makes the warm-up give up quietly (and free its lock)
+    bad = tmp_path / "bad.csv"
+    bad.write_text("t,y\n0,1\n")
+    warmup.main(["thermostat", str(bad), "1.0", json.dumps(kw)])
+    assert not (tmp_path / "warmup.lock").exists()
