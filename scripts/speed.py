@@ -345,8 +345,10 @@ def page_header(command: str) -> str:
         "# Speed (`impulsive-gym bench --speed`)\n\n"
         f"- command: `{command}`\n- date: {date}\n- commit: {commit}\n"
         f"- machine: {machine}\n\n"
-        "Rates measured in one run; compare the ratios (the references ran in the same "
-        "run). Costs: `us/sample` a sample of one stream, `s` wall time.\n\n"
+        "Rates measured in one run; compare the ratios, each measured interleaved with "
+        f"its reference ({PAIRED_BLOCKS} alternating blocks, the median of the blocks' "
+        "ratios; the rate: the median block). Costs: `us/sample` a sample of one stream, "
+        "`s` wall time.\n\n"
     )
 
 
