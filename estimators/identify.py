@@ -357,9 +357,7 @@ def run_stage1(
             new = detect_switches(
                 model, start, t, y_det, u, filt, noise_std=sigma, threshold=threshold
             )
-            same = len(new.times) == len(det.times) and np.all(
-                np.abs(new.times - det.times) < 0.25 * filt.support
-            )
+            same = _same_instants(new.times, det.times, 0.25 * filt.support)
             det = new
             if same:
                 break
@@ -382,6 +380,11 @@ def run_stage1(
         stage1,
         est.identifiable_rtol,
     )
+
+
+def _same_instants(a: np.ndarray, b: np.ndarray, tol: float) -> bool:
+    """Whether two detections found the same instants, each within ``tol`` [s]."""
+    return len(a) == len(b) and bool(np.all(np.abs(a - b) < tol))
 
 
 def refit_coefficients(model, coefs, held, t, y, u, filt, times) -> dict[str, float] | None:
@@ -460,9 +463,7 @@ def run_stage2(first: StageOne) -> Identification:
         new = detect_switches(
             model, fit.theta, t, y_det, u, filt, noise_std=fit.noise_std, threshold=threshold
         )
-        same = len(new.times) == len(det.times) and np.all(
-            np.abs(new.times - det.times) < 0.25 * filt.support
-        )
+        same = _same_instants(new.times, det.times, 0.25 * filt.support)
         det = new
         times = fit.switch_times
         if same:
