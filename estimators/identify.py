@@ -342,6 +342,20 @@ def run_stage1(
     held = model_values(known or {})
     coefs.update(held)
     filt = est.config.filt  # the preset's design for this dt and dwell
+    return first_detection(name, t, y, u, model, model_kw, coefs, held, filt, dwell, threshold,
+                           stage1, est.identifiable_rtol)  # fmt: skip
+
+
+def first_detection(
+    name, t, y, u, model, model_kw, coefs, held, filt, dwell, threshold, stage1, rtol
+) -> StageOne:
+    """The record made ready for :func:`run_stage2` from the coefficients ``coefs``.
+
+    The gaps of ``y`` bridged, its noise std, the detection from ``coefs`` and, for the
+    matched-filter plants, the rounds of :func:`refit_coefficients` and detection
+    (:data:`REFIT_ROUNDS`). Arguments as the :class:`StageOne` fields (``stage1``: the
+    annihilation estimate ``coefs`` come from, or None).
+    """
     ok = np.isfinite(y)
     # Detection filters every sample: bridge any gaps (the fit leaves them out).
     y_det = y if ok.all() else np.interp(np.arange(len(y)), np.flatnonzero(ok), y[ok])
@@ -361,25 +375,8 @@ def run_stage1(
             det = new
             if same:
                 break
-    return StageOne(
-        name,
-        t,
-        y,
-        y_det,
-        u,
-        model,
-        coefs,
-        held,
-        det,
-        start,
-        sigma,
-        filt,
-        dwell,
-        threshold,
-        model_kw,
-        stage1,
-        est.identifiable_rtol,
-    )
+    return StageOne(name, t, y, y_det, u, model, coefs, held, det, start, sigma, filt, dwell,
+                    threshold, model_kw, stage1, rtol)  # fmt: skip
 
 
 def _same_instants(a: np.ndarray, b: np.ndarray, tol: float) -> bool:

@@ -160,9 +160,8 @@ def estimate(
     with_input = (
         model == "bouncing-ball" and u is not None and bool(np.any(np.isfinite(u) & (u != 0)))
     )
-    if model in MODELS and (dwell is None or dwell > 0):  # stage 2 compiles beside stage 1
-        model_kw = {"with_input": with_input, "alpha": constants.get("alpha", 0.25),
-                    "g": constants.get("g", 9.81)}  # fmt: skip
+    if dwell is None or dwell > 0:  # stage 2's kernels compile beside stage 1's
+        model_kw = {"with_input": with_input, **constants}
         warmup.spawn(model, file, DEFAULT_DWELL[model] if dwell is None else dwell, model_kw)
     try:
         est = make_estimator(

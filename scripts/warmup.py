@@ -89,13 +89,9 @@ def spawn(model: str, file: Path, dwell: float, model_kw: dict) -> subprocess.Po
 
 def compile_stage2(model: str, file: Path, dwell: float, model_kw: dict) -> None:
     """Run detection and stage 2 on ``file``'s record from :data:`TYPICAL` coefficients."""
-    from impulsive_gym.estimators.identify import StageOne, run_stage2
+    from impulsive_gym.estimators.identify import first_detection, run_stage2
     from impulsive_gym.estimators.presets import DESIGN, design, model_description
-    from impulsive_gym.estimators.switching import (
-        DEFAULT_THRESHOLD,
-        detect_switches,
-        estimate_noise_std,
-    )
+    from impulsive_gym.estimators.switching import DEFAULT_THRESHOLD
 
     from .estimate import _hold, _uniform_dt, read_samples
 
@@ -104,14 +100,10 @@ def compile_stage2(model: str, file: Path, dwell: float, model_kw: dict) -> None
     t = np.arange(len(t)) * dt
     description = model_description(model, **model_kw)
     u = np.zeros_like(y) if u is None or not description.uses_input else _hold(u)
-    ok = np.isfinite(y)
-    y_det = y if ok.all() else np.interp(np.arange(len(y)), np.flatnonzero(ok), y[ok])
     filt = design(description.order, dt, dwell, *DESIGN[model]).filt
     coefs = {k: TYPICAL[k] for k in description.unknowns}
-    sigma = estimate_noise_std(y_det)
-    det = detect_switches(description, coefs, t, y_det, u, filt, noise_std=sigma)
-    first = StageOne(model, t, y, y_det, u, description, coefs, {}, det, coefs, sigma, filt,
-                     dwell, DEFAULT_THRESHOLD, model_kw, None, 0.02)  # fmt: skip
+    first = first_detection(model, t, y, u, description, model_kw, coefs, {}, filt, dwell,
+                            DEFAULT_THRESHOLD, None, 0.02)  # fmt: skip
     run_stage2(first)
 
 
