@@ -402,14 +402,23 @@ def _newton_matrix(w, monos, P, ogphi, oH, oN):
     oc = oN + P * P
     for e in range(P * P):
         w[oc + e] = w[oN + e]
+    return _pivots_above(w, oc, P, 0.0)
+
+
+@njit("boolean(float64[::1], int64, int64, float64)", cache=True)
+def _pivots_above(w, oa, P, tol):
+    """Whether every pivot of ``w[oa:]``'s elimination (``(P, P)``, in place) exceeds ``tol``.
+
+    No pivoting: with ``tol = 0`` this is the test of positive definiteness.
+    """
     for c in range(P):
-        piv = w[oc + c * P + c]
-        if not piv > 0:
+        piv = w[oa + c * P + c]
+        if not piv > tol:
             return False
         for r in range(c + 1, P):
-            f = w[oc + r * P + c] / piv
+            f = w[oa + r * P + c] / piv
             for j in range(c, P):
-                w[oc + r * P + j] -= f * w[oc + c * P + j]
+                w[oa + r * P + j] -= f * w[oa + c * P + j]
     return True
 
 
@@ -517,16 +526,10 @@ def _diag_inverse(w, on, P, var, se, ow, ob):
         for c in range(P):
             den = math.sqrt(abs(w[on + r * P + r] * w[on + c * P + c]))
             w[oA + r * P + c] = w[on + r * P + c] / den if den > 0 else 0.0
-    for c in range(P):
-        piv = w[oA + c * P + c]
-        if not piv > RANK_TOL:
-            for k in range(P):
-                se[k] = math.inf
-            return
-        for r in range(c + 1, P):
-            f = w[oA + r * P + c] / piv
-            for j in range(c, P):
-                w[oA + r * P + j] -= f * w[oA + c * P + j]
+    if not _pivots_above(w, oA, P, RANK_TOL):
+        for k in range(P):
+            se[k] = math.inf
+        return
     for a in range(P):
         for r in range(P):
             w[oe + r] = 0.0
