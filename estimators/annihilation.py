@@ -813,11 +813,9 @@ class AnnihilationEstimator:
             )
         n = self._n.item(0)
         expected = n * self.dt
-        if not abs(t - expected) <= 1e-6 * self.dt + 1e-9 * abs(expected):  # _off_grid's test
+        if self._off_grid(t, expected):
             raise self._grid_error(n, t, expected)
-        self._y1[0] = y
-        self._u1[0] = 0.0 if u is None else u
-        K.process(self._y1, self._u1, self._all, *self._args, self._no_rows)
+        self.step(y, 0.0 if u is None else u)
         return self._estimate(0)
 
     def step(self, y: float, u: float = 0.0) -> None:
