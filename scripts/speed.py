@@ -51,11 +51,17 @@ PAIRED_BLOCKS = 10  # interleaved blocks behind each ratio (:func:`paired`)
 class Meter:
     """Calls of ``step(k)`` per second, measured in blocks (``k`` counts on across blocks).
 
-    ``per_call``: what one call counts (env-steps of a vector env, samples of a record).
+    ``per_call``: what one call counts (env-steps of a vector env, samples of a record);
+    ``close``: what releases the measured thing (an env's ``close``), or None.
     """
 
-    def __init__(self, step: Callable[[int], Any], per_call: float = 1.0) -> None:
-        self.step, self.per_call, self.k = step, per_call, 0
+    def __init__(
+        self,
+        step: Callable[[int], Any],
+        per_call: float = 1.0,
+        close: Callable[[], Any] | None = None,
+    ) -> None:
+        self.step, self.per_call, self.k, self.close = step, per_call, 0, close
         start = time.perf_counter()
         step(0)  # a warm-up call, which also sizes the clock checks
         first = time.perf_counter() - start
@@ -116,14 +122,14 @@ def single_env_meter(env: gym.Env) -> Meter:
         if terminated or truncated:
             env.reset()
 
-    return Meter(step)
+    return Meter(step, close=env.close)
 
 
 def vector_env_meter(env: gym.vector.VectorEnv) -> Meter:
     """Env-steps of a vector env (its own autoreset) under random input."""
     actions = _actions(env.action_space, 1000)
     env.reset(seed=0)
-    return Meter(lambda k: env.step(actions[k % 1000]), env.num_envs)
+    return Meter(lambda k: env.step(actions[k % 1000]), env.num_envs, env.close)
 
 
 def _record(env_id: str, n: int, dt: float | None = None) -> tuple[Any, ...]:
@@ -277,6 +283,8 @@ def speed_rows(seconds: float = 1.0, num_envs: int = 256) -> list[dict[str, Any]
     def row(what: str, meter: Meter, unit: str, ref: str, reference: Meter) -> None:
         rate, ratio = paired(reference, meter, seconds)
         rows.append({"what": what, "rate": rate, "unit": unit, "reference": ref, "ratio": ratio})
+        if meter.close is not None:
+            meter.close()
 
     for info in ENVS:
         name = info.id.split("/")[1]
@@ -312,6 +320,8 @@ def speed_rows(seconds: float = 1.0, num_envs: int = 256) -> list[dict[str, Any]
                      "rate": per_many, "unit": "us/sample"})  # fmt: skip
         rows.append({"what": f"{name} stage 2, {STAGE2_SAMPLES:,} samples",
                      "rate": stage2_seconds(info.id, STAGE2_SAMPLES), "unit": "s"})  # fmt: skip
+    for reference in (pendulum, *cartpoles.values()):
+        reference.close()
     n_long, dt_long = STAGE2_LONG
     rows.append({"what": f"FrictionPendulum stage 2, {n_long:,} samples at {1 / dt_long:g} Hz",
                  "rate": stage2_seconds("impulsive/FrictionPendulum-v0", n_long, dt_long),
