@@ -137,7 +137,7 @@ def _increment(ring, j, c, m, mask, half_dt):
 
 
 @njit(cache=True, inline="always")
-def bank_advance(ring, n, x, d, half_dt):
+def bank_advance(ring, n, x, d, half_dt, c0=0):
     r"""One sample ``n`` of every channel of a B-spline bank (:mod:`.filters`, eq. 22-24).
 
     Stage 0 holds the input ``x``, stage ``s + 1`` the running integral of stage ``s``
@@ -149,16 +149,18 @@ def bank_advance(ring, n, x, d, half_dt):
         ring: One stream's rings, ``(order + 1, C, depth)``, index ``n mod depth``
             (``depth`` a power of two, :func:`bank_depth`).
         n: The sample index.
-        x: The channels' values at sample ``n``, ``(C,)``.
+        x: The channels' values at sample ``n``, ``(C_x,)``.
         d: Knot [samples].
         half_dt: ``dt / 2`` [s].
+        c0: The ring's channel of ``x[0]``: channels ``c0 .. c0 + C_x - 1`` advance (two
+            banks in one ring, the others' channels untouched).
     """
-    n_stages, n_ch, depth = ring.shape
+    n_stages, _, depth = ring.shape
     mask = depth - 1
     i = n & mask
     i1 = (n - 1) & mask
-    for c in range(n_ch):
-        ring[0, c, i] = x[c]
+    for c in range(c0, c0 + x.shape[0]):
+        ring[0, c, i] = x[c - c0]
         for j in range(n_stages - 1):
             inc = _increment(ring, j, c, n, mask, half_dt)
             old = _increment(ring, j, c, n - d, mask, half_dt)
@@ -553,22 +555,22 @@ def _diag_inverse(w, on, P, var, se, ow, ob):
 # ------------------------------------------------------------------ the state arenas
 #
 # A call from Python unboxes every argument (about 0.1 us per array) and a reshape in
-# compiled code costs a library call, so the estimator's arrays (but the two filter
-# rings) live in two flat arenas, one of int64 and one of float64, each array a 1-D
+# compiled code costs a library call, so the estimator's arrays (but the filter rings,
+# one array) live in two flat arenas, one of int64 and one of float64, each array a 1-D
 # slice at a known offset (the layout, in the int arena's header: :func:`arenas`);
 # multi-dimensional arrays are indexed by hand, C order.
 
 INT_ARRAYS = (
     "n", "n_missing", "g_nacc", "g_last", "g_ntail", "g_nblock", "g_nmed", "ident",
     "gated", "g_code", "f_label", "f_j", "f_m", "b_label", "b_trig", "f_taps", "b_taps",
-    "f_cq", "f_ct", "b_cq", "b_ct", "minors", "monos", "lin_index", "scalars",
+    "f_cq", "f_ct", "b_cq", "b_ct", "minors", "monos", "lin_index", "scalars", "in_active",
 )  # fmt: skip
 FLOAT_ARRAYS = (
     "last_y", "last_u", "G", "f_w", "b_w", "g_acc", "g_pend", "g_tail", "g_block",
     "g_med", "g_sigma", "g_theta", "g_limit", "theta", "se", "value", "rel", "gamma",
     "zeta", "g_par", "alpha_tab", "omega", "power", "noise_gram", "fscalars", "w_q",
     "w_gv", "w_xb", "w_xf", "w_tv", "w_th", "w_ss", "w_v", "w_thp", "w_trig", "w_med",
-    "w_solve", "out", "blk_G", "T_G", "blk_gate", "T_gate", "w_blk",
+    "w_solve", "out", "blk_G", "T_G", "blk_gate", "T_gate", "w_blk", "in_y", "in_u",
 )  # fmt: skip
 # the int scalars, in order
 INT_SCALARS = (
@@ -632,21 +634,22 @@ def control(ia: np.ndarray) -> np.ndarray:
 
 
 @njit(inline="always")
-def _add_taps(ring, n, d, ia, fa, o_taps, n_taps, o_cq, o_ct, n_comb, o_w, o_tv, o_q):
+def _add_taps(ring, n, d, ia, fa, o_taps, n_taps, o_cq, o_ct, n_comb, o_w, o_tv, o_q, c0):
     """``Q[cq] += w (s^k h)(t - offset) * x_c`` (eq. 22-24): a bank's taps, then their sums.
 
-    ``ia[o_taps:]``: ``(k, offset, channel)`` of each tap; ``ia[o_cq:]``, ``ia[o_ct:]``,
-    ``fa[o_w:]``: each combination's entry of ``Q``, tap and weight.
+    ``ia[o_taps:]``: ``(k, offset, channel)`` of each tap (the bank's channels from the
+    ring's ``c0`` on); ``ia[o_cq:]``, ``ia[o_ct:]``, ``fa[o_w:]``: each combination's
+    entry of ``Q``, tap and weight.
     """
     for k in range(n_taps):
         t = o_taps + 3 * k
-        fa[o_tv + k] = bank_tap(ring, n, ia[t], ia[t + 1], ia[t + 2], d)
+        fa[o_tv + k] = bank_tap(ring, n, ia[t], ia[t + 1], c0 + ia[t + 2], d)
     for k in range(n_comb):
         fa[o_q + ia[o_cq + k]] += fa[o_w + k] * fa[o_tv + ia[o_ct + k]]
 
 
 @njit(cache=True)
-def process(ys, us, active, f_ring, b_ring, ia, fa, rows):
+def process(ia, fa, rings, rec):
     """Samples through the steps 1-7 of the module doc, one after the other.
 
     The one compiled entry of the estimator (the single, vector and batch paths call it
@@ -654,25 +657,29 @@ def process(ys, us, active, f_ring, b_ring, ia, fa, rows):
     all of it inside). The arrays are read and written in the arenas at their offsets
     (:func:`arenas`): a view or an unpacked array costs a reference count increment and
     decrement each (measured: 3 us for the estimator's ~60 arrays, the cost of several
-    samples). The header's control words (:data:`CONTROL`) say what to do:
+    samples), and each argument of a call from Python about 0.1 us to unbox, so the
+    one-sample inputs are in the arenas too. The header's control words
+    (:data:`CONTROL`) say what to do:
 
-    * ``mode`` 0: one sample of each stream ``k`` (``ys[k]``, the estimate after each);
-    * ``mode`` 1: the samples of stream 0, in order (the estimate at the sample indices
-      that ``every`` divides and at the last, written to ``rows``);
+    * ``mode`` 0: one sample of each stream ``k`` that ``in_active[k]`` marks
+      (``in_y[k]``, ``in_u[k]``; the estimate after each);
+    * ``mode`` 1: the samples of stream 0 in the rows of ``rec``, in order (the estimate
+      at the sample indices that ``every`` divides and at the last, written to ``rec``);
     * ``diag`` (``mode`` 1): also build the rows of the rectangular pencil and
       ``gamma``, ``zeta`` at every sample.
 
+    Samples: the output (NaN: held at the previous one, 0 before the first) and the
+    input (NaN: held).
+
     Args:
-        ys: Output samples (NaN: held at the previous one, 0 before the first).
-        us: Input samples (NaN: held).
-        active: ``mode`` 0: whether stream ``k`` takes its sample ``ys[k]``.
-        f_ring: The rings of the rise's bank, ``(N, N_filter + 1, C_full, depth)``.
-        b_ring: The rings of the basis bank, ``(N, N_filter + 1, C_basis, depth)``.
         ia: The int arena: its header (the layouts of both arenas, the control words),
             then :data:`INT_ARRAYS`.
         fa: The float arena (:data:`FLOAT_ARRAYS`).
-        rows: ``mode`` 1: ``(n, P + 2 (+ n_groups R J with diag))``, per sample
-            ``theta``, ``gamma``, ``zeta`` (and the pencil ``Q``); ``mode`` 0: unused.
+        rings: Each stream's filter rings, ``(N, N_filter + 1, C_full + C_basis, depth)``:
+            the rise's bank in the channels ``0 .. C_full - 1``, the basis bank after them.
+        rec: ``mode`` 1: ``(n, 2 + P + 2 (+ n_groups R J with diag))``, per sample ``y``,
+            ``u`` (read), then ``theta``, ``gamma``, ``zeta`` (and the pencil ``Q``)
+            (written); ``mode`` 0: unused.
     """
     # offsets and sizes of the arrays in the arenas (no views: no reference counting)
     o_n_arr = ia[0]
@@ -758,6 +765,10 @@ def process(ys, us, active, f_ring, b_ring, ia, fa, rows):
     o_blk_gate = ia[_FL + 80]
     o_T_gate = ia[_FL + 82]
     o_w_blk = ia[_FL + 84]
+    o_in_active = ia[50]
+    o_in_y = ia[_FL + 86]
+    s_in_y = ia[_FL + 87]
+    o_in_u = ia[_FL + 88]
     mode, every, diag = ia[_CTL], ia[_CTL + 1], ia[_CTL + 2] != 0
     xb = fa[o_xb : o_xb + s_xb]
     xf = fa[o_xf : o_xf + s_xf]
@@ -785,18 +796,20 @@ def process(ys, us, active, f_ring, b_ring, ia, fa, rows):
     mc = P * n_groups  # the entries (p >= 1, q) of a block's gate Gram (its score's)
     mTc = mc * (mc + 1) // 2
     mTG = mG * (mG + 1) // 2
-    n_steps = ys.shape[0]
+    n_steps = s_in_y if mode == 0 else rec.shape[0]
     for kk in range(n_steps):
         if mode == 0:
-            if not active[kk]:
+            if ia[o_in_active + kk] == 0:
                 continue
             i = kk
             solve = True
+            y = fa[o_in_y + kk]
+            u = fa[o_in_u + kk]
         else:
             i = 0
             solve = (ia[o_n_arr + 0] % every == 0) or kk == n_steps - 1
-        y = ys[kk]
-        u = us[kk]
+            y = rec[kk, 0]
+            u = rec[kk, 1]
         n = ia[o_n_arr + i]
         if n > 0 and n % blk_L == 0:  # a block of the standard errors' scores ends
             _fold_blocks(fa, i, P, n_groups, mG, mc, o_Gu, o_blk_G, o_T_G, o_g_acc, o_blk_gate,
@@ -824,8 +837,9 @@ def process(ys, us, active, f_ring, b_ring, ia, fa, rows):
             fa[o_q + e] = 0.0
         for c in range(s_b_label):
             xb[c] = fa[o_trig + ia[o_b_trig + c]] * fa[o_gv + ia[o_b_label + c]]
-        ring_b = b_ring[i]
-        bank_advance(ring_b, n, xb, d, half_dt)
+        ring = rings[i]
+        f_ch = s_xf  # the rise's channels, then the basis'
+        bank_advance(ring, n, xb, d, half_dt, f_ch)
         if n < n_switch:
             n_cols_t = n_cols * top1
             for c in range(s_f_label):
@@ -833,17 +847,18 @@ def process(ys, us, active, f_ring, b_ring, ia, fa, rows):
                     fa[o_alpha_tab + n * n_cols_t + ia[o_f_j + c] * top1 + ia[o_f_m + c]]
                     * fa[o_gv + ia[o_f_label + c]]
                 )
-            ring_f = f_ring[i]
-            bank_advance(ring_f, n, xf, d, half_dt)
+            bank_advance(ring, n, xf, d, half_dt)
             n_taps = s_f_taps // 3 if diag else f_nsq
             n_comb = s_f_cq if diag else f_csq
             ow = o_f_w + i * s_f_cq
-            _add_taps(ring_f, n, d, ia, fa, o_f_taps, n_taps, o_f_cq, o_f_ct, n_comb, ow, o_tv, o_q)
+            _add_taps(ring, n, d, ia, fa, o_f_taps, n_taps, o_f_cq, o_f_ct, n_comb, ow, o_tv, o_q,
+                      0)  # fmt: skip
         else:
             n_taps = s_b_taps // 3 if diag else b_nsq
             n_comb = s_b_cq if diag else b_csq
             ow = o_b_w + i * s_b_cq
-            _add_taps(ring_b, n, d, ia, fa, o_b_taps, n_taps, o_b_cq, o_b_ct, n_comb, ow, o_tv, o_q)
+            _add_taps(ring, n, d, ia, fa, o_b_taps, n_taps, o_b_cq, o_b_ct, n_comb, ow, o_tv, o_q,
+                      f_ch)  # fmt: skip
         oG = o_Gu + i * mG
         # the minors' estimate before this sample, for the gate's refresh
         refresh = gate_on and n % gate_S == 0
@@ -1086,12 +1101,12 @@ def process(ys, us, active, f_ring, b_ring, ia, fa, rows):
         fa[orow + 2 * P + 5] = ia[o_n_missing + i]
         if mode == 1:
             for p in range(P):
-                rows[kk, p] = fa[o_theta + p]
+                rec[kk, 2 + p] = fa[o_theta + p]
             if diag:
-                rows[kk, P] = fa[o_gamma + 0]
-                rows[kk, P + 1] = fa[o_zeta + 0]
+                rec[kk, P + 2] = fa[o_gamma + 0]
+                rec[kk, P + 3] = fa[o_zeta + 0]
                 for e in range(s_q):
-                    rows[kk, P + 2 + e] = fa[o_q + e]
+                    rec[kk, P + 4 + e] = fa[o_q + e]
 
 
 @njit(cache=True)

@@ -541,6 +541,7 @@ class AnnihilationEstimator:
             "b_cq": b_struct[:, 0], "b_ct": b_struct[:, 1],
             "minors": d.minors, "monos": d.monos, "lin_index": d.lin_index,
             "scalars": [scalars[k] for k in K.INT_SCALARS],
+            "in_active": np.ones(N, dtype=np.int64),
         }  # fmt: skip
         fscalars = {
             "half_dt": 0.5 * self.dt, "rtol": self.identifiable_rtol, "dt": self.dt,
@@ -572,6 +573,7 @@ class AnnihilationEstimator:
             "blk_gate": np.zeros((N, ng * (ng + 1) // 2)),
             "T_gate": np.zeros((N, P * ng * (P * ng + 1) // 2)),
             "w_blk": np.zeros(ng * (ng + 1) // 2),
+            "in_y": np.zeros(N), "in_u": np.zeros(N),
         }  # fmt: skip
         self._I, self._F, self._iv, self._fv = K.arenas(ints, floats)
         self._ctl = K.control(self._I)
@@ -584,13 +586,12 @@ class AnnihilationEstimator:
         self._q = fv["w_q"]
         self._out = fv["out"]  # each stream's estimate as one row (the kernel writes it)
         self._all = np.ones(N, dtype=np.bool_)
-        self._zeros = np.zeros(N)
-        self._y1 = np.zeros(1)
-        self._u1 = np.zeros(1)
-        self._f_ring = np.zeros((N, stages, len(d.signals), d.depth))
-        self._b_ring = np.zeros((N, stages, len(d.basis), d.depth))
-        self._args = (self._f_ring, self._b_ring, self._I, self._F)
-        self._no_rows = np.empty((0, 1))
+        # one sample of each stream: its inputs in the arenas (fewer arguments to unbox)
+        self._in_y, self._in_u, self._in_active = fv["in_y"], fv["in_u"], iv["in_active"]
+        self._masked = False  # whether in_active holds a mask (else every stream is on)
+        # the rise's bank in the channels 0 .. C_full - 1 of each ring, the basis' after
+        self._rings = np.zeros((N, stages, len(d.signals) + len(d.basis), d.depth))
+        self._no_rec = np.empty((0, 1))
 
     # ------------------------------------------------------------------ state
 
@@ -626,8 +627,7 @@ class AnnihilationEstimator:
         for name in ("last_u", "G", "g_acc", "g_pend", "g_tail", "g_block", "g_med",
                      "g_theta", "blk_G", "T_G", "blk_gate", "T_gate"):  # fmt: skip
             fv[name][m] = 0.0
-        self._f_ring[m] = 0.0
-        self._b_ring[m] = 0.0
+        self._rings[m] = 0.0
         for name in ("last_y", "g_sigma", "g_limit", "theta", "value", "zeta", "gamma"):
             fv[name][m] = math.nan
         for name in ("se", "rel"):
@@ -821,12 +821,16 @@ class AnnihilationEstimator:
     def step(self, y: float, u: float = 0.0) -> None:
         """:meth:`update` without the time check and the result object (the fast path).
 
-        The running estimate is then in the arrays :attr:`values` (reported
-        parameters), :attr:`rel`, :attr:`ident`, :attr:`gamma`, :attr:`zeta` (row 0).
+        One stream only (``n_streams = 1``, as :meth:`update` checks). The running
+        estimate is then in the arrays :attr:`values` (reported parameters), :attr:`rel`,
+        :attr:`ident`, :attr:`gamma`, :attr:`zeta` (row 0).
         """
-        self._y1[0] = y
-        self._u1[0] = u
-        K.process(self._y1, self._u1, self._all, *self._args, self._no_rows)
+        if self._masked:
+            self._in_active[:] = 1
+            self._masked = False
+        self._in_y[0] = y
+        self._in_u[0] = u
+        K.process(self._I, self._F, self._rings, self._no_rec)
 
     def update_streams(
         self, y: np.ndarray, u: np.ndarray | None = None, active: np.ndarray | None = None
@@ -861,14 +865,22 @@ class AnnihilationEstimator:
         if u is None:
             if self.model.uses_input:
                 raise EstimatorInputError(f"model {self.model.name!r} needs the input u")
-            u = self._zeros
+            u = 0.0
         else:
             u = np.asarray(u, dtype=np.float64)
             if u.shape != (self.num,):
                 raise EstimatorInputError(
                     f"u must have shape ({self.num},), actual shape: {u.shape}"
                 )
-        K.process(y, u, active, *self._args, self._no_rows)
+        self._in_y[:] = y
+        self._in_u[:] = u
+        if active is not self._all:
+            self._in_active[:] = active
+            self._masked = True
+        elif self._masked:
+            self._in_active[:] = 1
+            self._masked = False
+        K.process(self._I, self._F, self._rings, self._no_rec)
 
     def run(
         self,
@@ -920,13 +932,15 @@ class AnnihilationEstimator:
         Per sample ``theta``, ``gamma``, ``zeta`` and (``diag``) the pencil, a row each.
         """
         P = len(self.unknowns)
-        rows = np.full((len(y), P + 2 + (len(self._q) if diag else 0)), np.nan)
+        rec = np.full((len(y), 2 + P + 2 + (len(self._q) if diag else 0)), np.nan)
+        rec[:, 0] = y
+        rec[:, 1] = u
         self._ctl[:] = 1, every, int(diag)
         try:
-            K.process(y, u, self._all[:1], *self._args, rows)
+            K.process(self._I, self._F, self._rings, rec)
         finally:
             self._ctl[:] = 0, 1, 0  # back to one sample of each stream
-        return rows
+        return rec[:, 2:]
 
     def _reported(self, theta: np.ndarray) -> np.ndarray:
         out = theta.copy()
