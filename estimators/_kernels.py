@@ -105,7 +105,7 @@ _COMB = np.array(
 )
 
 
-INCREMENT_REACH = 3  # samples before its own that an increment reads (_increment)
+INCREMENT_REACH = 3  # samples before its own that an increment reads (bank_advance)
 
 
 def bank_depth(order: int, d: int, max_offset: int) -> int:
@@ -117,23 +117,14 @@ def bank_depth(order: int, d: int, max_offset: int) -> int:
     return 1 << (need - 1).bit_length()
 
 
-@njit(cache=True, inline="always")
-def _increment(ring, j, c, m, mask, half_dt):
-    """``int_{t_{m-1}}^{t_m} z_j`` of stage ``j``, channel ``c`` (:func:`bank_advance`).
+def bank_shape(order: int, n_channels: int, depth: int) -> tuple[int, int, int]:
+    """The shape of one stream's rings of a bank: ``(2 order + 1, depth, n_channels)``.
 
-    0 for ``m <= 0``, the trapezoid for ``m = 1, 2``, then the 4th-order Adams-Moulton
-    rule ``dt / 24 (9 z_m + 19 z_{m-1} - 5 z_{m-2} + z_{m-3})`` (the cubic through the
-    last 4 samples, exact for cubics).
+    Rows ``0 .. order``: the stages' values; rows ``order + 1 .. 2 order``: the
+    increments of stages ``0 .. order - 1`` (:func:`bank_advance`). The channels are the
+    innermost axis, so that one sample of every channel is one contiguous loop.
     """
-    if m <= 0:
-        return 0.0
-    z0 = ring[j, c, m & mask]
-    z1 = ring[j, c, (m - 1) & mask]
-    if m < 3:
-        return (z0 + z1) * half_dt
-    z2 = ring[j, c, (m - 2) & mask]
-    z3 = ring[j, c, (m - 3) & mask]
-    return (9.0 * z0 + 19.0 * z1 - 5.0 * z2 + z3) * (half_dt / 12.0)
+    return (2 * order + 1, depth, n_channels)
 
 
 @njit(cache=True, inline="always")
@@ -142,12 +133,15 @@ def bank_advance(ring, n, x, d, half_dt, c0=0):
 
     Stage 0 holds the input ``x``, stage ``s + 1`` the running integral of stage ``s``
     over the last ``d`` samples: ``b_n = b_{n-1} + (inc_n - inc_{n-d})``, ``inc_m`` the
-    integral over ``[t_{m-1}, t_m]`` by the 4th-order rule of :func:`_increment`
-    (``inc_{m <= 0} = 0``: the signal is zero before ``t = 0`` and may jump there).
+    integral over ``[t_{m-1}, t_m]``: 0 for ``m <= 0`` (the signal is zero before
+    ``t = 0`` and may jump there), the trapezoid for ``m = 1, 2``, then the 4th-order
+    Adams-Moulton rule ``dt / 24 (9 z_m + 19 z_{m-1} - 5 z_{m-2} + z_{m-3})`` (the cubic
+    through the last 4 samples, exact for cubics). Each increment is kept in the ring
+    and read back ``d`` samples later.
 
     Args:
-        ring: One stream's rings, ``(order + 1, C, depth)``, index ``n mod depth``
-            (``depth`` a power of two, :func:`bank_depth`).
+        ring: One stream's rings, :func:`bank_shape`, index ``n mod depth`` (``depth`` a
+            power of two, :func:`bank_depth`).
         n: The sample index.
         x: The channels' values at sample ``n``, ``(C_x,)``.
         d: Knot [samples].
@@ -155,16 +149,34 @@ def bank_advance(ring, n, x, d, half_dt, c0=0):
         c0: The ring's channel of ``x[0]``: channels ``c0 .. c0 + C_x - 1`` advance (two
             banks in one ring, the others' channels untouched).
     """
-    n_stages, _, depth = ring.shape
+    n_rows, depth, _ = ring.shape
+    order = n_rows // 2
     mask = depth - 1
-    i = n & mask
-    i1 = (n - 1) & mask
-    for c in range(c0, c0 + x.shape[0]):
-        ring[0, c, i] = x[c - c0]
-        for j in range(n_stages - 1):
-            inc = _increment(ring, j, c, n, mask, half_dt)
-            old = _increment(ring, j, c, n - d, mask, half_dt)
-            ring[j + 1, c, i] = ring[j + 1, c, i1] + (inc - old)
+    i0, i1, i2, i3 = n & mask, (n - 1) & mask, (n - 2) & mask, (n - 3) & mask
+    iold = (n - d) & mask  # inc_{n-d}: 0 until written (depth > d)
+    c1 = c0 + x.shape[0]
+    for c in range(c0, c1):
+        ring[0, i0, c] = x[c - c0]
+    w = half_dt / 12.0
+    for j in range(order):
+        ji = order + 1 + j
+        if n >= 3:
+            for c in range(c0, c1):
+                inc = (
+                    9.0 * ring[j, i0, c] + 19.0 * ring[j, i1, c] - 5.0 * ring[j, i2, c]
+                    + ring[j, i3, c]
+                ) * w  # fmt: skip
+                ring[j + 1, i0, c] = ring[j + 1, i1, c] + (inc - ring[ji, iold, c])
+                ring[ji, i0, c] = inc
+        elif n >= 1:
+            for c in range(c0, c1):
+                inc = (ring[j, i0, c] + ring[j, i1, c]) * half_dt
+                ring[j + 1, i0, c] = ring[j + 1, i1, c] + (inc - ring[ji, iold, c])
+                ring[ji, i0, c] = inc
+        else:
+            for c in range(c0, c1):
+                ring[j + 1, i0, c] = ring[j + 1, i1, c] - ring[ji, iold, c]
+                ring[ji, i0, c] = 0.0
 
 
 @njit(cache=True, inline="always")
@@ -175,13 +187,13 @@ def bank_tap(ring, n, k, offset, c, d):
     ``sum_m (-1)^m C(k, m) b_{n - offset - m d}`` of the box sums of stage ``N - k``.
     Requires ``offset + k d < depth``.
     """
-    n_stages, _, depth = ring.shape
+    n_rows, depth, _ = ring.shape
     mask = depth - 1
-    s = n_stages - 1 - k
+    s = n_rows // 2 - k
     total = 0.0
     j = n - offset
     for m in range(k + 1):
-        total += _COMB[k, m] * ring[s, c, j & mask]
+        total += _COMB[k, m] * ring[s, j & mask, c]
         j -= d
     return total
 
@@ -675,8 +687,9 @@ def process(ia, fa, rings, rec):
         ia: The int arena: its header (the layouts of both arenas, the control words),
             then :data:`INT_ARRAYS`.
         fa: The float arena (:data:`FLOAT_ARRAYS`).
-        rings: Each stream's filter rings, ``(N, N_filter + 1, C_full + C_basis, depth)``:
-            the rise's bank in the channels ``0 .. C_full - 1``, the basis bank after them.
+        rings: Each stream's filter rings, ``(N, *bank_shape(N_filter, C_full + C_basis,
+            depth))``: the rise's bank in the channels ``0 .. C_full - 1``, the basis bank
+            after them.
         rec: ``mode`` 1: ``(n, 2 + P + 2 (+ n_groups R J with diag))``, per sample ``y``,
             ``u`` (read), then ``theta``, ``gamma``, ``zeta`` (and the pencil ``Q``)
             (written); ``mode`` 0: unused.

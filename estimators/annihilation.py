@@ -264,7 +264,7 @@ class _Design:
         self.basis = [(label, b) for label in labels for b in funcs]
         self.basis_coeffs = coeffs
         # what a tap reads back: the boxes' samples, each box's increments reading
-        # K.INCREMENT_REACH samples before theirs (_kernels._increment), the rows' delays
+        # K.INCREMENT_REACH samples before theirs (_kernels.bank_advance), the rows' delays
         reach = config.filt.order * (d + K.INCREMENT_REACH - 1) + max(self.offsets)
         self.n_switch = math.ceil(rise / dt) + reach + 2
         # the structure of the combinations (weights of a reference known set)
@@ -590,7 +590,8 @@ class AnnihilationEstimator:
         self._in_y, self._in_u, self._in_active = fv["in_y"], fv["in_u"], iv["in_active"]
         self._masked = False  # whether in_active holds a mask (else every stream is on)
         # the rise's bank in the channels 0 .. C_full - 1 of each ring, the basis' after
-        self._rings = np.zeros((N, stages, len(d.signals) + len(d.basis), d.depth))
+        shape = K.bank_shape(stages - 1, len(d.signals) + len(d.basis), d.depth)
+        self._rings = np.zeros((N, *shape))
         self._no_rec = np.empty((0, 1))
 
     # ------------------------------------------------------------------ state

@@ -53,7 +53,7 @@ import math
 
 import numpy as np
 
-from ._kernels import bank_depth, bank_run
+from ._kernels import bank_depth, bank_run, bank_shape
 
 
 class FilterDesignError(ValueError):
@@ -196,7 +196,7 @@ class BSplineBank:
             dtype=np.int64,
         ).reshape(-1, 3)  # fmt: skip
         depth = bank_depth(self.order, self.d, self.lag + max(self.lags))
-        self.ring = np.zeros((self.order + 1, self.n_channels, depth))
+        self.ring = np.zeros(bank_shape(self.order, self.n_channels, depth))
         self.reset()
 
     def reset(self) -> None:

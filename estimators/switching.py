@@ -111,6 +111,7 @@ from ._kernels import (
     INCREMENT_REACH,
     bank_advance,
     bank_depth,
+    bank_shape,
     bank_tap,
     g_value,
     median_of,
@@ -549,7 +550,7 @@ def detect_run(task, y, u, count, pf, pi, kv, iv, fv, buf, hist, bank, xs, out, 
         fv: ``(N, _NF)`` float state.
         buf: ``(N, width)`` each stream's rings.
         hist: ``(N, 2 REPLAY)`` the samples ``y``, ``u`` the matched filter replays.
-        bank: ``(N, N_filter + 1, C, depth)`` the matched filter's banks.
+        bank: ``(N, *bank_shape(N_filter, C, depth))`` the matched filter's banks.
         xs: ``(C,)`` scratch (the model functions' values).
         out: ``(N, 3, cap)`` times [s], weights, scores.
         zall: ``(n,)`` every matched-filter score of a record (length 0: none kept).
@@ -908,7 +909,8 @@ class StreamDetector:
         self._iv = np.zeros((N, _NI), dtype=np.int64)
         self._fv = np.zeros((N, _NF))
         self._buf = np.zeros((N, width))
-        self._bank = np.zeros((N if matched is not None else 1, n_stages, n_ch, depth))
+        shape = bank_shape(n_stages - 1, n_ch, depth)
+        self._bank = np.zeros((N if matched is not None else 1, *shape))
         if capacity is None:
             capacity = max(e_every, mw) + 2
             if matched is not None:
