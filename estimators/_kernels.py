@@ -128,7 +128,7 @@ def bank_shape(order: int, n_channels: int, depth: int) -> tuple[int, int, int]:
 
 
 @njit(cache=True, inline="always")
-def bank_advance(ring, n, x, d, half_dt, c0=0):
+def bank_advance(ring, n, x, d, half_dt):
     r"""One sample ``n`` of every channel of a B-spline bank (:mod:`.filters`, eq. 22-24).
 
     Stage 0 holds the input ``x``, stage ``s + 1`` the running integral of stage ``s``
@@ -143,25 +143,23 @@ def bank_advance(ring, n, x, d, half_dt, c0=0):
         ring: One stream's rings, :func:`bank_shape`, index ``n mod depth`` (``depth`` a
             power of two, :func:`bank_depth`).
         n: The sample index.
-        x: The channels' values at sample ``n``, ``(C_x,)``.
+        x: The channels' values at sample ``n``, ``(C,)``.
         d: Knot [samples].
         half_dt: ``dt / 2`` [s].
-        c0: The ring's channel of ``x[0]``: channels ``c0 .. c0 + C_x - 1`` advance (two
-            banks in one ring, the others' channels untouched).
     """
     n_rows, depth, _ = ring.shape
     order = n_rows // 2
     mask = depth - 1
     i0, i1, i2, i3 = n & mask, (n - 1) & mask, (n - 2) & mask, (n - 3) & mask
     iold = (n - d) & mask  # inc_{n-d}: 0 until written (depth > d)
-    c1 = c0 + x.shape[0]
-    for c in range(c0, c1):
-        ring[0, i0, c] = x[c - c0]
+    n_ch = ring.shape[2]
+    for c in range(n_ch):
+        ring[0, i0, c] = x[c]
     w = half_dt / 12.0
     for j in range(order):
         ji = order + 1 + j
         if n >= 3:
-            for c in range(c0, c1):
+            for c in range(n_ch):
                 inc = (
                     9.0 * ring[j, i0, c] + 19.0 * ring[j, i1, c] - 5.0 * ring[j, i2, c]
                     + ring[j, i3, c]
@@ -169,12 +167,12 @@ def bank_advance(ring, n, x, d, half_dt, c0=0):
                 ring[j + 1, i0, c] = ring[j + 1, i1, c] + (inc - ring[ji, iold, c])
                 ring[ji, i0, c] = inc
         elif n >= 1:
-            for c in range(c0, c1):
+            for c in range(n_ch):
                 inc = (ring[j, i0, c] + ring[j, i1, c]) * half_dt
                 ring[j + 1, i0, c] = ring[j + 1, i1, c] + (inc - ring[ji, iold, c])
                 ring[ji, i0, c] = inc
         else:
-            for c in range(c0, c1):
+            for c in range(n_ch):
                 ring[j + 1, i0, c] = ring[j + 1, i1, c] - ring[ji, iold, c]
                 ring[ji, i0, c] = 0.0
 
@@ -567,8 +565,8 @@ def _diag_inverse(w, on, P, var, se, ow, ob):
 # ------------------------------------------------------------------ the state arenas
 #
 # A call from Python unboxes every argument (about 0.1 us per array) and a reshape in
-# compiled code costs a library call, so the estimator's arrays (but the filter rings,
-# one array) live in two flat arenas, one of int64 and one of float64, each array a 1-D
+# compiled code costs a library call, so the estimator's arrays (but the two filter
+# rings) live in two flat arenas, one of int64 and one of float64, each array a 1-D
 # slice at a known offset (the layout, in the int arena's header: :func:`arenas`);
 # multi-dimensional arrays are indexed by hand, C order.
 
@@ -646,22 +644,21 @@ def control(ia: np.ndarray) -> np.ndarray:
 
 
 @njit(inline="always")
-def _add_taps(ring, n, d, ia, fa, o_taps, n_taps, o_cq, o_ct, n_comb, o_w, o_tv, o_q, c0):
+def _add_taps(ring, n, d, ia, fa, o_taps, n_taps, o_cq, o_ct, n_comb, o_w, o_tv, o_q):
     """``Q[cq] += w (s^k h)(t - offset) * x_c`` (eq. 22-24): a bank's taps, then their sums.
 
-    ``ia[o_taps:]``: ``(k, offset, channel)`` of each tap (the bank's channels from the
-    ring's ``c0`` on); ``ia[o_cq:]``, ``ia[o_ct:]``, ``fa[o_w:]``: each combination's
-    entry of ``Q``, tap and weight.
+    ``ia[o_taps:]``: ``(k, offset, channel)`` of each tap; ``ia[o_cq:]``, ``ia[o_ct:]``,
+    ``fa[o_w:]``: each combination's entry of ``Q``, tap and weight.
     """
     for k in range(n_taps):
         t = o_taps + 3 * k
-        fa[o_tv + k] = bank_tap(ring, n, ia[t], ia[t + 1], c0 + ia[t + 2], d)
+        fa[o_tv + k] = bank_tap(ring, n, ia[t], ia[t + 1], ia[t + 2], d)
     for k in range(n_comb):
         fa[o_q + ia[o_cq + k]] += fa[o_w + k] * fa[o_tv + ia[o_ct + k]]
 
 
 @njit(cache=True)
-def process(ia, fa, rings, rec):
+def process(ia, fa, f_ring, b_ring, rec):
     """Samples through the steps 1-7 of the module doc, one after the other.
 
     The one compiled entry of the estimator (the single, vector and batch paths call it
@@ -687,9 +684,10 @@ def process(ia, fa, rings, rec):
         ia: The int arena: its header (the layouts of both arenas, the control words),
             then :data:`INT_ARRAYS`.
         fa: The float arena (:data:`FLOAT_ARRAYS`).
-        rings: Each stream's filter rings, ``(N, *bank_shape(N_filter, C_full + C_basis,
-            depth))``: the rise's bank in the channels ``0 .. C_full - 1``, the basis bank
-            after them.
+        f_ring: The rings of the rise's bank, ``(N, *bank_shape(N_filter, C_full, depth))``.
+        b_ring: The rings of the basis bank, ``(N, *bank_shape(N_filter, C_basis, depth))``
+            (apart from the rise's: it alone is read after the rise, and 256 streams'
+            rings of both in one array cost a third more a sample, measured).
         rec: ``mode`` 1: ``(n, 2 + P + 2 (+ n_groups R J with diag))``, per sample ``y``,
             ``u`` (read), then ``theta``, ``gamma``, ``zeta`` (and the pencil ``Q``)
             (written); ``mode`` 0: unused.
@@ -850,9 +848,8 @@ def process(ia, fa, rings, rec):
             fa[o_q + e] = 0.0
         for c in range(s_b_label):
             xb[c] = fa[o_trig + ia[o_b_trig + c]] * fa[o_gv + ia[o_b_label + c]]
-        ring = rings[i]
-        f_ch = s_xf  # the rise's channels, then the basis'
-        bank_advance(ring, n, xb, d, half_dt, f_ch)
+        ring_b = b_ring[i]
+        bank_advance(ring_b, n, xb, d, half_dt)
         if n < n_switch:
             n_cols_t = n_cols * top1
             for c in range(s_f_label):
@@ -860,18 +857,17 @@ def process(ia, fa, rings, rec):
                     fa[o_alpha_tab + n * n_cols_t + ia[o_f_j + c] * top1 + ia[o_f_m + c]]
                     * fa[o_gv + ia[o_f_label + c]]
                 )
-            bank_advance(ring, n, xf, d, half_dt)
+            ring_f = f_ring[i]
+            bank_advance(ring_f, n, xf, d, half_dt)
             n_taps = s_f_taps // 3 if diag else f_nsq
             n_comb = s_f_cq if diag else f_csq
             ow = o_f_w + i * s_f_cq
-            _add_taps(ring, n, d, ia, fa, o_f_taps, n_taps, o_f_cq, o_f_ct, n_comb, ow, o_tv, o_q,
-                      0)  # fmt: skip
+            _add_taps(ring_f, n, d, ia, fa, o_f_taps, n_taps, o_f_cq, o_f_ct, n_comb, ow, o_tv, o_q)
         else:
             n_taps = s_b_taps // 3 if diag else b_nsq
             n_comb = s_b_cq if diag else b_csq
             ow = o_b_w + i * s_b_cq
-            _add_taps(ring, n, d, ia, fa, o_b_taps, n_taps, o_b_cq, o_b_ct, n_comb, ow, o_tv, o_q,
-                      f_ch)  # fmt: skip
+            _add_taps(ring_b, n, d, ia, fa, o_b_taps, n_taps, o_b_cq, o_b_ct, n_comb, ow, o_tv, o_q)
         oG = o_Gu + i * mG
         # the minors' estimate before this sample, for the gate's refresh
         refresh = gate_on and n % gate_S == 0

@@ -589,9 +589,10 @@ class AnnihilationEstimator:
         # one sample of each stream: its inputs in the arenas (fewer arguments to unbox)
         self._in_y, self._in_u, self._in_active = fv["in_y"], fv["in_u"], iv["in_active"]
         self._masked = False  # whether in_active holds a mask (else every stream is on)
-        # the rise's bank in the channels 0 .. C_full - 1 of each ring, the basis' after
-        shape = K.bank_shape(stages - 1, len(d.signals) + len(d.basis), d.depth)
-        self._rings = np.zeros((N, *shape))
+        order = stages - 1
+        self._f_ring = np.zeros((N, *K.bank_shape(order, len(d.signals), d.depth)))
+        self._b_ring = np.zeros((N, *K.bank_shape(order, len(d.basis), d.depth)))
+        self._args = (self._I, self._F, self._f_ring, self._b_ring)
         self._no_rec = np.empty((0, 1))
 
     # ------------------------------------------------------------------ state
@@ -628,7 +629,8 @@ class AnnihilationEstimator:
         for name in ("last_u", "G", "g_acc", "g_pend", "g_tail", "g_block", "g_med",
                      "g_theta", "blk_G", "T_G", "blk_gate", "T_gate"):  # fmt: skip
             fv[name][m] = 0.0
-        self._rings[m] = 0.0
+        self._f_ring[m] = 0.0
+        self._b_ring[m] = 0.0
         for name in ("last_y", "g_sigma", "g_limit", "theta", "value", "zeta", "gamma"):
             fv[name][m] = math.nan
         for name in ("se", "rel"):
@@ -831,7 +833,7 @@ class AnnihilationEstimator:
             self._masked = False
         self._in_y[0] = y
         self._in_u[0] = u
-        K.process(self._I, self._F, self._rings, self._no_rec)
+        K.process(*self._args, self._no_rec)
 
     def update_streams(
         self, y: np.ndarray, u: np.ndarray | None = None, active: np.ndarray | None = None
@@ -881,7 +883,7 @@ class AnnihilationEstimator:
         elif self._masked:
             self._in_active[:] = 1
             self._masked = False
-        K.process(self._I, self._F, self._rings, self._no_rec)
+        K.process(*self._args, self._no_rec)
 
     def run(
         self,
@@ -938,7 +940,7 @@ class AnnihilationEstimator:
         rec[:, 1] = u
         self._ctl[:] = 1, every, int(diag)
         try:
-            K.process(self._I, self._F, self._rings, rec)
+            K.process(*self._args, rec)
         finally:
             self._ctl[:] = 0, 1, 0  # back to one sample of each stream
         return rec[:, 2:]
