@@ -1235,16 +1235,23 @@ def _gate_solve(acc, n_acc, n_groups, E, th, ss, w, blk, T):
     for p in range(P):
         for r in range(P):
             w[oB + p * P + r] = w[oscr + p] * w[oscr + r]
+    # e = p ng + q counted on as (p, q): no integer division in the loops
     a = 0
+    p1, q1 = 0, 0
     for e1 in range(mc):
-        p1, q1 = e1 // ng, e1 % ng
         t1 = 1.0 if q1 == 0 else w[ox + q1 - 1]
+        p2, q2 = p1, q1
         for e2 in range(e1, mc):
-            p2, q2 = e2 // ng, e2 % ng
             t2 = 1.0 if q2 == 0 else w[ox + q2 - 1]
             v = t1 * t2 * T[a]
             w[oB + p1 * P + p2] += v
             if e1 != e2:
                 w[oB + p2 * P + p1] += v
             a += 1
+            q2 += 1
+            if q2 == ng:
+                p2, q2 = p2 + 1, 0
+        q1 += 1
+        if q1 == ng:
+            p1, q1 = p1 + 1, 0
     _diag_inverse(w, o11c, P, max(rss, 0.0) / n_eq, ss, oscr, oB)
