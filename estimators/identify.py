@@ -514,9 +514,13 @@ def _identify_events(seg, t, y, y_det, u, coefs, det, sigma, dwell, threshold, n
     with the instants fixed, moves each by a Newton step towards the event of the
     fitted trajectory (``y'(tau^-) = 0`` or ``y(tau) = 0``) and adds the fitted output's
     other events, until they move by less than 1e-3 sample (at most
-    :data:`MAX_ROUNDS` + 2 rounds). A last fit frees the instants near these values and
-    is kept only if it lowers the residual by more than freeing them would by chance
-    (a likelihood-ratio test at :data:`POLISH_SIGNIFICANCE` stds): on noise-free data it
+    :data:`MAX_ROUNDS` + 2 rounds). A round whose fit ends :func:`_worse` than the last
+    one's is tried once more by continuation where the state couples the segments (its
+    nuisances fitted afresh from local fits can start a short end segment badly;
+    measured: a reversal 0.4 s after the start, 9 of 10 instants kept) before its
+    instants are dropped. A last fit frees the instants near these values and is kept
+    only if it lowers the residual by more than freeing them would by chance (a
+    likelihood-ratio test at :data:`POLISH_SIGNIFICANCE` stds): on noise-free data it
     always does, on noisy data rarely.
     """
     kind = EVENTS[name]
@@ -537,6 +541,11 @@ def _identify_events(seg, t, y, y_det, u, coefs, det, sigma, dwell, threshold, n
         inside, fit, kept = _fit_round(
             seg, t, y, u, times, theta0, fixed, fit, first, False, grow=grow
         )
+        if kept == "worse" and seg.jump != "reset":
+            # its start may be what failed: once more by continuation (the doc above)
+            inside, fit, kept = _fit_round(
+                seg, t, y, u, times, theta0, fixed, fit, False, False, grow=True
+            )
         failure = kept if kept.startswith("failed") else failure
         if kept == "worse":  # the new instants made the fit worse: back to the last ones
             times = fit.switch_times

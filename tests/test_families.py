@@ -110,3 +110,20 @@ def test_filter_support_is_the_design_s():
     assert math.isnan(bf.filter_support("thermostat", 0.05, 0.2))
     with pytest.raises(FilterDesignError):
         design(2, 0.05, 0.2)
+
+
+def test_a_pendulum_reversal_soon_after_the_start_is_found():
+    # Family seed 1, record 29 (the tuning seed): a reversal 0.40 s after the record's
+    # start (dwell bound 4.3 s). The round that added it, from the fitted trajectory's
+    # extremum, started its nuisances afresh and ended above the last round's residual,
+    # so the instant was dropped (9 of 10 found); the same instants by continuation fit.
+    from impulsive_gym.estimators import identify
+
+    sc = bf.draw("friction-pendulum", bf.family_rng("friction-pendulum", 1, 29))
+    assert sc.switch_times[0] - sc.t[0] < 0.1 * sc.dwell
+    res = identify(sc.model, sc.t, sc.y, sc.u, dwell=sc.dwell, **sc.identify_kwargs)
+    support = bf.filter_support(sc.model, sc.dt, sc.dwell)
+    hits, false, _ = bf.match(sc.switch_times, np.asarray(res.switch_times), 0.5 * support)
+    assert (hits, false) == (len(sc.switch_times), 0)
+    assert res.status == "ok"
+    assert abs(res.params["a0"] / sc.truth["a0"] - 1) < 0.01
