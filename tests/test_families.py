@@ -127,3 +127,17 @@ def test_a_pendulum_reversal_soon_after_the_start_is_found():
     assert (hits, false) == (len(sc.switch_times), 0)
     assert res.status == "ok"
     assert abs(res.params["a0"] / sc.truth["a0"] - 1) < 0.01
+
+
+def test_no_instant_is_reported_past_the_record():
+    # Family seed 3, record 62: the last fit, its instants free, moved the last reversal
+    # 37 ms past the record's end, and it was reported (a false alarm outside the record).
+    from impulsive_gym.estimators import identify
+
+    sc = bf.draw("friction-pendulum", bf.family_rng("friction-pendulum", 3, 62))
+    res = identify(sc.model, sc.t, sc.y, sc.u, dwell=sc.dwell, **sc.identify_kwargs)
+    found = np.asarray(res.switch_times)
+    assert np.all((found > sc.t[0]) & (found < sc.t[-1]))
+    support = bf.filter_support(sc.model, sc.dt, sc.dwell)
+    hits, false, _ = bf.match(sc.switch_times, found, 0.5 * support)
+    assert (hits, false) == (len(sc.switch_times), 0)
