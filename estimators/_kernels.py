@@ -158,23 +158,18 @@ def bank_advance(ring, n, x, d, half_dt):
     w = half_dt / 12.0
     for j in range(order):
         ji = order + 1 + j
-        if n >= 3:
-            for c in range(n_ch):
+        for c in range(n_ch):  # the rule's choice is the same for every channel
+            if n >= 3:
                 inc = (
                     9.0 * ring[j, i0, c] + 19.0 * ring[j, i1, c] - 5.0 * ring[j, i2, c]
                     + ring[j, i3, c]
                 ) * w  # fmt: skip
-                ring[j + 1, i0, c] = ring[j + 1, i1, c] + (inc - ring[ji, iold, c])
-                ring[ji, i0, c] = inc
-        elif n >= 1:
-            for c in range(n_ch):
+            elif n >= 1:
                 inc = (ring[j, i0, c] + ring[j, i1, c]) * half_dt
-                ring[j + 1, i0, c] = ring[j + 1, i1, c] + (inc - ring[ji, iold, c])
-                ring[ji, i0, c] = inc
-        else:
-            for c in range(n_ch):
-                ring[j + 1, i0, c] = ring[j + 1, i1, c] - ring[ji, iold, c]
-                ring[ji, i0, c] = 0.0
+            else:
+                inc = 0.0
+            ring[j + 1, i0, c] = ring[j + 1, i1, c] + (inc - ring[ji, iold, c])
+            ring[ji, i0, c] = inc
 
 
 @njit(cache=True, inline="always")
