@@ -31,6 +31,27 @@ def test_the_package_cache_is_used_where_it_is_writable(monkeypatch):
     assert _cache.configure() is None  # this checkout's __pycache__ is writable
 
 
+def test_an_installed_package_caches_in_the_user_cache_not_beside_its_sources(
+    monkeypatch, tmp_path
+):
+    # pip leaves files it did not install (numba's index and data files beside the
+    # sources) when it uninstalls, and their directories then shadow an editable install
+    pkg = tmp_path / "lib" / "python3.11" / "site-packages" / "impulsive_gym" / "estimators"
+    pkg.mkdir(parents=True)
+    monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    monkeypatch.setattr(_cache, "_package_dir", lambda: pkg)
+    from numba.core import config
+
+    try:
+        assert _cache.configure() == str(tmp_path / "cache" / "impulsive-gym" / "numba")
+        assert os.environ["NUMBA_CACHE_DIR"] == config.CACHE_DIR
+        assert not (pkg / "__pycache__").exists()
+    finally:
+        monkeypatch.delenv("NUMBA_CACHE_DIR")
+        config.reload_config()
+
+
 def test_where_nothing_is_writable_the_temp_dir_is_used(monkeypatch, tmp_path):
     monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
     monkeypatch.setattr(_cache, "fallback_dir", lambda: tmp_path / "fallback")
