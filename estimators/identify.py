@@ -21,9 +21,11 @@ import numpy as np
 
 from ._kernels import INCREMENT_REACH
 from .annihilation import Estimate
+from .filters import FilterDesignError
 from .missed import add_missed
 from .presets import (
     DEFAULT_DWELL,
+    GATE,
     make_estimator,
     model_description,
     model_values,
@@ -51,6 +53,10 @@ SPREAD = (1.0, 0.9, 1.1)  # the multi-start of the first round (later rounds sta
 REFIT_ROUNDS = 3  # matched-filter refits and detections after the first (stage 1's) one
 REFIT_CLIP = 4.0  # robust stds of the residual beyond which a sample holds a missed switch
 REFIT_MIN_WINDOWS = 2  # clean samples needed per unknown, in filter windows
+# Stage 1's gated estimators of longer supports, in dwell bounds (select_support), and
+# their gate's threshold (noise stds; the presets', presets.GATE)
+SUPPORT_LADDER = (1.0, 1.5, 2.0, 2.5)
+GATE_THRESHOLD = 3.0
 
 
 @dataclasses.dataclass
@@ -195,6 +201,13 @@ def _judge(result: Identification, first: StageOne, stage: int) -> None:
         result.stderr = dict.fromkeys(result.params, math.nan)
         result.rel_stderr = rel1
 
+    if not signal >= NO_SIGNAL:
+        result.rel_stderr = rel1 if stage == 1 or result.fit is None else _fit_rel(result)
+        result.status = "not_identifiable"
+        result.reason = (
+            f"the record's variance is {signal:.3g}x its noise variance: no signal above the noise"
+        )
+        return
     times = np.sort(np.asarray(result.switch_times, dtype=float))
     times = times[times >= float(first.t[0]) + support]
     gaps = np.diff(times)
@@ -210,13 +223,6 @@ def _judge(result: Identification, first: StageOne, stage: int) -> None:
         return
     ok1 = stage1 is not None and stage1.identifiable and not unphysical(stage1.params)
     why1 = "" if ok1 else _not_identifiable(result.params_stage1, rel1, rtol, "stage 1")
-    if not signal >= NO_SIGNAL:
-        result.rel_stderr = rel1 if stage == 1 or result.fit is None else _fit_rel(result)
-        result.status = "not_identifiable"
-        result.reason = (
-            f"the record's variance is {signal:.3g}x its noise variance: no signal above the noise"
-        )
-        return
     if stage == 1:
         result.rel_stderr = rel1
         result.status, result.reason = ("ok", "") if ok1 else ("not_identifiable", why1)
@@ -335,15 +341,67 @@ def run_stage1(
     if u is None:
         u = np.zeros_like(y)
     # stage 1: the preset's estimator (the switch gate where it helps, presets.GATE), the
-    # same as the wrappers' and the batched estimator's
+    # same as the wrappers' and the batched estimator's, or a gated one of a longer
+    # support where that knows the unknowns better (select_support)
     est = make_estimator(name, dt, dwell=dwell, known=known, **model_kw)
-    stage1 = est.run(t - t[0], y, u if model.uses_input else None, diagnostics=False).final
+    u_est = u if model.uses_input else None
+    stage1 = est.run(t - t[0], y, u_est, diagnostics=False).final
+    stage1 = select_support(name, t, y, u_est, dwell, known, model_kw, stage1)
     coefs = model_values(stage1.params)
     held = model_values(known or {})
     coefs.update(held)
     filt = est.config.filt  # the preset's design for this dt and dwell
     return first_detection(name, t, y, u, model, model_kw, coefs, held, filt, dwell, threshold,
                            stage1, est.identifiable_rtol)  # fmt: skip
+
+
+def _worst_rel(estimate: Estimate) -> float:
+    """The largest relative standard error of an estimate (inf where one is not finite)."""
+    values = list(estimate.rel_stderr.values())
+    return max(values) if values and all(math.isfinite(v) for v in values) else math.inf
+
+
+def select_support(name, t, y, u, dwell, known, model_kw, preset: Estimate) -> Estimate:
+    """Stage 1's estimate: the preset's, or a gated one of longer filters that knows more.
+
+    The rungs of :data:`SUPPORT_LADDER` are gated estimators whose filters are that many
+    dwell bounds long.
+
+    The dwell bound keeps every window of the preset's filters to one switch at most
+    (eq. 28 needs no more). The switch gate (:mod:`.gate`) instead takes the windows that
+    hold no switch, tested on the data, so its filters may be longer than the dwell
+    bound: a longer support lowers the noise the derivatives of the filter bank amplify
+    (their gain falls as a power of the support), at the cost of fewer switch-free
+    windows. Which trade is best depends on the record (its switches' spacing, its
+    length, its noise), so each rung of the ladder is run on the whole record and the
+    estimate with the least worst relative standard error is kept, among the preset's
+    and those of the rungs whose gate took enough windows to report (``gated``; a
+    record whose switches all lie closer than a rung's support leaves that rung's gate
+    closed). The ladder was chosen on the scenario families' tuning seed
+    (``benchmarks/bench_families.py``; its page reports the held-out seed).
+
+    Arguments as :func:`run_stage1`'s (``u``: None for a model without input);
+    ``preset``: the preset estimator's final estimate.
+    """
+    best, best_rel = preset, _worst_rel(preset)
+    t0 = t - t[0]
+    for factor in SUPPORT_LADDER:
+        if factor == 1.0 and name in GATE:
+            continue  # that is the preset
+        try:
+            est = make_estimator(
+                name, (t[-1] - t[0]) / (len(t) - 1), dwell=factor * dwell, known=known,
+                switch_gate=GATE_THRESHOLD, **model_kw,
+            )  # fmt: skip
+        except FilterDesignError:
+            continue
+        if len(t) < est.min_samples:
+            break  # the longer rungs need more samples still
+        final = est.run(t0, y, u, diagnostics=False).final
+        rel = _worst_rel(final)
+        if final.gated and rel < best_rel:
+            best, best_rel = final, rel
+    return best
 
 
 def first_detection(

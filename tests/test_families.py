@@ -11,8 +11,16 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 import bench_families as bf
 
+from impulsive_gym.estimators import identify
 from impulsive_gym.estimators.filters import FilterDesignError
-from impulsive_gym.estimators.presets import DESIGN, MODELS, design, model_description
+from impulsive_gym.estimators.identify import GATE_THRESHOLD, SUPPORT_LADDER
+from impulsive_gym.estimators.presets import (
+    DESIGN,
+    MODELS,
+    design,
+    make_estimator,
+    model_description,
+)
 
 
 @pytest.mark.parametrize("model", MODELS)
@@ -141,3 +149,28 @@ def test_no_instant_is_reported_past_the_record():
     support = bf.filter_support(sc.model, sc.dt, sc.dwell)
     hits, false, _ = bf.match(sc.switch_times, found, 0.5 * support)
     assert (hits, false) == (len(sc.switch_times), 0)
+
+
+def _worst_rel(estimate):
+    return max(estimate.rel_stderr.values())
+
+
+@pytest.mark.parametrize(("model", "index"), [("rocking-block", 0), ("friction-pendulum", 1)])
+def test_stage1_keeps_the_support_whose_estimate_knows_most(model, index):
+    """identify's stage 1: the preset's or a gated rung's (longer filters), least stderr."""
+    sc = bf.draw(model, bf.family_rng(model, 7, index))
+    u = sc.u if sc.uses_input else np.zeros_like(sc.y)
+    chosen = identify(model, sc.t, sc.y, u, dwell=sc.dwell, stage=1, **sc.identify_kwargs)
+    t0 = sc.t - sc.t[0]
+    preset = make_estimator(model, sc.dt, dwell=sc.dwell, **sc.identify_kwargs)
+    candidates = [preset.run(t0, sc.y, u, diagnostics=False).final]
+    for factor in SUPPORT_LADDER:
+        est = make_estimator(model, sc.dt, dwell=factor * sc.dwell, switch_gate=GATE_THRESHOLD,
+                             **sc.identify_kwargs)  # fmt: skip
+        final = est.run(t0, sc.y, u, diagnostics=False).final
+        if final.gated:
+            candidates.append(final)
+    best = min(candidates, key=_worst_rel)
+    assert chosen.stage1.params == best.params
+    assert best is not candidates[0]  # a longer support won on this record
+    assert _worst_rel(best) < _worst_rel(candidates[0])

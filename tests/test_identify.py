@@ -7,7 +7,8 @@ import pytest
 
 from impulsive_gym.envs.rollout import rollout
 from impulsive_gym.estimators import identify, segments
-from impulsive_gym.estimators.presets import DESIGN, design, model_description
+from impulsive_gym.estimators.identify import GATE_THRESHOLD, SUPPORT_LADDER
+from impulsive_gym.estimators.presets import DESIGN, design, make_estimator, model_description
 from impulsive_gym.estimators.refine import (
     RefineError,
     crlb,
@@ -430,3 +431,14 @@ def test_the_matched_filters_coefficients_refit_exactly_on_noise_free_windows():
     # too few samples without a switch in their window: nothing to refit
     dense = np.arange(rec.t[0], rec.t[-1], 0.5 * filt.support)
     assert refit_coefficients(model, bad, {}, rec.t, rec.y_true, rec.u, filt, dense) is None
+
+
+def test_stage1_keeps_the_preset_where_every_gap_is_shorter_than_a_longer_support():
+    """Switches 2.1 s apart, dwell 2 s: each window of a rung (>= 3 s) holds a switch."""
+    t, y = _thermostat_with_switches(list(np.arange(1.0, 30.0, 2.1)), std=0.1, seed=1)
+    res = identify("thermostat", t, y, dwell=2.0, stage=1)
+    preset = make_estimator("thermostat", 0.02, dwell=2.0).run(t, y, diagnostics=False).final
+    assert res.params_stage1 == preset.params
+    for factor in SUPPORT_LADDER[1:]:
+        est = make_estimator("thermostat", 0.02, dwell=factor * 2.0, switch_gate=GATE_THRESHOLD)
+        assert not est.run(t, y, diagnostics=False).final.gated
