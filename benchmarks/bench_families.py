@@ -42,7 +42,11 @@ and the block's impacts are events of the state, ``y' = 0`` and ``theta = 0``, w
 stage 2 imposes: it need not pay for timing them freely, and may beat ``CRLB_t``);
 the same over the records whose ``status`` is ``ok``; detection recall, false alarms
 (per true instant) and the median ``|timing error|`` in sample periods (greedy
-matching within half the filter support, as ``bench_identify.py``); the calibration
+matching within half the filter support, as ``bench_identify.py``), and the recall
+of the evident switches: those near an end (within a dwell bound) whose noise-free
+evidence (:func:`evidence`) is below the detection threshold squared are left out
+and counted (a switch a few samples before the end shows in those samples only, and
+no detector at that threshold finds it but by chance); the calibration
 ``rms(error / stderr)`` of stage 2's standard errors (and of stage 1's relative
 standard errors); the run time of ``identify`` per record (median, max; the numba
 kernels are loaded before the first record); the failures, the records whose stage 2
@@ -94,8 +98,9 @@ from impulsive_gym.estimators.presets import (
     model_description,
     model_values,
 )
-from impulsive_gym.estimators.refine import crlb
+from impulsive_gym.estimators.refine import crlb, fit_segments
 from impulsive_gym.estimators.segments import segment_model
+from impulsive_gym.estimators.switching import DEFAULT_THRESHOLD
 from impulsive_gym.scripts.report import one_thread_per_worker
 from impulsive_gym.scripts.speed import page_header
 
@@ -621,13 +626,49 @@ def _evaluate(task: tuple[str, int, int]) -> dict[str, Any]:
         out["cal1"][name] = normalised(rel1, 0.0, rse)
     config = design(model_description(sc.model).order, sc.dt, sc.dwell, *DESIGN[sc.model])
     found = np.asarray(res.switch_times)
-    hits, false, errs = match(sc.switch_times, found, 0.5 * config.filt.support)
+    tol = 0.5 * config.filt.support
+    hits, false, errs = match(sc.switch_times, found, tol)
     out.update(hits=hits, false=false, timing=[e / sc.dt for e in errs])
+    weak = weak_switches(sc, seg, theta, u_seg)
+    evident = np.delete(sc.switch_times, weak)
+    out.update(n_weak=len(weak), n_evident=len(evident), hits_evident=match(evident, found, tol)[0])
     out["same"] = res.params == res.params_stage1
     out["bad"] = sorted(k for k, v in res.params.items() if not (0 < v < math.inf))
     out["status"] = getattr(res, "status", None)
     out["reason"] = getattr(res, "reason", "")
     return out
+
+
+def evidence(sc: Scenario, seg, theta: list[float], u_seg, index: int) -> float:
+    """The noise-free evidence of true switch ``index``, in squared noise stds.
+
+    The residual sum of squares of the best fit of the noise-free output without that
+    switch (the true unknowns held, the other instants fixed, the initial state and the
+    jumps fitted), over the noise variance: the log-likelihood ratio (times 2) that the
+    record's noise-free part holds for it. Below the detection threshold squared, no
+    detector at that threshold finds it but by chance (one a few samples from the
+    record's end, whose jump only the last samples see). NaN where the fit fails.
+    """
+    times = np.delete(sc.switch_times, index)
+    try:
+        fit = fit_segments(seg, sc.t, sc.y_clean, u_seg, times, theta, free_times=False,
+                           spread=(1.0,), fix_theta=True)  # fmt: skip
+    except Exception:  # the reference failed, not the estimator
+        return math.nan
+    return float(fit.rss) / sc.noise_std**2
+
+
+def weak_switches(sc: Scenario, seg, theta: list[float], u_seg) -> list[int]:
+    """The true switches near an end (within a dwell bound) too weak for the detector.
+
+    Indices of those whose :func:`evidence` is below the detection threshold squared;
+    the inner switches have whole windows on either side and are not tested.
+    """
+    near = np.flatnonzero(
+        (sc.switch_times < sc.t[0] + sc.dwell) | (sc.switch_times > sc.t[-1] - sc.dwell)
+    )
+    limit = DEFAULT_THRESHOLD**2
+    return [int(k) for k in near if evidence(sc, seg, theta, u_seg, int(k)) < limit]
 
 
 # ------------------------------------------------------------------------ report
@@ -654,6 +695,7 @@ def summarise(results: list[dict[str, Any]], model: str) -> dict[str, Any]:
     names = list(done[0]["stage2"]) if done else []
     names += sorted({n for r in done for n in r["stage2"]} - set(names))
     n_true = sum(r["n_true"] for r in done)
+    n_evident = sum(r["n_evident"] for r in done)
     timing = [e for r in done for e in r["timing"]]
     norm = [_worst(r, "norm") for r in done]
     ok = [r for r in done if r["status"] in (None, "ok")]
@@ -673,6 +715,10 @@ def summarise(results: list[dict[str, Any]], model: str) -> dict[str, Any]:
         "ok_s2_p90": 100 * _p90(_worst(r, "stage2") for r in ok),
         "ok_crlb_rms": rms(_worst(r, "norm") for r in ok),
         "recall": 100 * sum(r["hits"] for r in done) / n_true if n_true else math.nan,
+        "recall_evident": 100 * sum(r["hits_evident"] for r in done) / n_evident
+        if n_evident
+        else math.nan,
+        "weak": sum(r["n_weak"] for r in done),
         "false": 100 * sum(r["false"] for r in done) / n_true if n_true else math.nan,
         "timing_p50": _median(timing),
         "cal2": rms(v for r in done for v in r["cal2"].values()),
@@ -741,6 +787,7 @@ PLANT_COLUMNS = [
     "stage 2 err p90, status ok [%]",
     "RMSE / CRLB_t, status ok",
     "recall [%]",
+    "recall, evident switches [%] (weak ones)",
     "false alarms [%]",
     "timing p50 [dt]",
     "rms(err/se) stage 2",
@@ -772,7 +819,8 @@ def tables(results: list[dict[str, Any]], models: list[str]) -> str:
         plant_rows.append(
             [model, str(s["records"]), str(s["skipped"]), str(s["failed"])]
             + [_fmt(s[k]) for k in (*keys, "ok_s2_p90", "ok_crlb_rms")]
-            + [_fmt(s["recall"], 4), _fmt(s["false"]), _fmt(s["timing_p50"])]
+            + [_fmt(s["recall"], 4), f"{_fmt(s['recall_evident'], 4)} ({s['weak']})"]
+            + [_fmt(s["false"]), _fmt(s["timing_p50"])]
             + [_fmt(s[k]) for k in ("cal2", "cal1", "time_p50", "time_max")]
             + [f"{s['same']} ({s['same_ok']})", f"{s['bad']} ({s['bad_ok']})", s["status"]]
             + [str(s["flagged_fine"])]

@@ -1,5 +1,6 @@
 """The scenario families of benchmarks/bench_families.py: draws, windows and metrics."""
 
+import dataclasses
 import math
 import pickle
 import sys
@@ -21,6 +22,8 @@ from impulsive_gym.estimators.presets import (
     make_estimator,
     model_description,
 )
+from impulsive_gym.estimators.segments import segment_model
+from impulsive_gym.estimators.switching import DEFAULT_THRESHOLD
 
 
 @pytest.mark.parametrize("model", MODELS)
@@ -174,3 +177,29 @@ def test_stage1_keeps_the_support_whose_estimate_knows_most(model, index):
     assert chosen.stage1.params == best.params
     assert best is not candidates[0]  # a longer support won on this record
     assert _worst_rel(best) < _worst_rel(candidates[0])
+
+
+def test_a_switch_near_the_end_has_the_evidence_of_the_samples_after_it():
+    """bench_families.evidence: a slope jump k samples before the end, seen by k samples.
+
+    Without any fit its residual would be the ramp ``Delta dt i``, ``i = 1..k``, whose
+    energy grows as ``k^3`` (x8 a doubling); the fit without the switch follows part of
+    it with the last segment's state, so it grows by between 4 and 8 a doubling, from
+    below the detection threshold squared at one sample to far above it.
+    """
+    sc = bf.draw("thermostat", bf.family_rng("thermostat", 7, 0))
+    seg = segment_model("thermostat")
+    last = len(sc.switch_times) - 1
+    j = int(np.searchsorted(sc.t, sc.switch_times[-1]))
+    values = []
+    for k in (1, 2, 4, 8, 16):
+        n = j + k
+        cut = dataclasses.replace(sc, t=sc.t[:n], y=sc.y[:n], y_clean=sc.y_clean[:n], u=sc.u[:n])
+        values.append(bf.evidence(cut, seg, [sc.truth["a"]], None, last))
+    ratios = np.array(values[1:]) / np.array(values[:-1])
+    assert np.all((ratios > 4) & (ratios < 8)), ratios
+    assert values[0] < DEFAULT_THRESHOLD**2 < values[-1]
+    # whole record: the last switch is weak only if it lies that close to the end
+    weak = bf.weak_switches(sc, seg, [sc.truth["a"]], None)
+    assert all(sc.t[-1] - sc.switch_times[k] < sc.dwell or sc.switch_times[k] - sc.t[0] < sc.dwell
+               for k in weak)  # fmt: skip
