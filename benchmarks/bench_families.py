@@ -43,10 +43,10 @@ stage 2 imposes: it need not pay for timing them freely, and may beat ``CRLB_t``
 the same over the records whose ``status`` is ``ok``; detection recall, false alarms
 (per true instant) and the median ``|timing error|`` in sample periods (greedy
 matching within half the filter support, as ``bench_identify.py``), and the recall
-of the evident switches: those near an end (within a dwell bound) whose noise-free
-evidence (:func:`evidence`) is below the detection threshold squared are left out
-and counted (a switch a few samples before the end shows in those samples only, and
-no detector at that threshold finds it but by chance); the calibration
+of the evident switches: those whose noise-free evidence (:func:`evidence`) is below
+the detection threshold squared are left out and counted (a switch a few samples
+before the end shows in those samples only, the block's last impacts rock at the
+noise level: no detector at that threshold finds them but by chance); the calibration
 ``rms(error / stderr)`` of stage 2's standard errors (and of stage 1's relative
 standard errors); the run time of ``identify`` per record (median, max; the numba
 kernels are loaded before the first record); the failures, the records whose stage 2
@@ -646,8 +646,9 @@ def evidence(sc: Scenario, seg, theta: list[float], u_seg, index: int) -> float:
     switch (the true unknowns held, the other instants fixed, the initial state and the
     jumps fitted), over the noise variance: the log-likelihood ratio (times 2) that the
     record's noise-free part holds for it. Below the detection threshold squared, no
-    detector at that threshold finds it but by chance (one a few samples from the
-    record's end, whose jump only the last samples see). NaN where the fit fails.
+    detector at that threshold finds it but by chance: one a few samples from the
+    record's end, whose jump only the last samples see, or the block's last impacts,
+    rocking at the noise level. NaN where the fit fails.
     """
     times = np.delete(sc.switch_times, index)
     try:
@@ -659,16 +660,9 @@ def evidence(sc: Scenario, seg, theta: list[float], u_seg, index: int) -> float:
 
 
 def weak_switches(sc: Scenario, seg, theta: list[float], u_seg) -> list[int]:
-    """The true switches near an end (within a dwell bound) too weak for the detector.
-
-    Indices of those whose :func:`evidence` is below the detection threshold squared;
-    the inner switches have whole windows on either side and are not tested.
-    """
-    near = np.flatnonzero(
-        (sc.switch_times < sc.t[0] + sc.dwell) | (sc.switch_times > sc.t[-1] - sc.dwell)
-    )
+    """The true switches whose :func:`evidence` is below the detection threshold squared."""
     limit = DEFAULT_THRESHOLD**2
-    return [int(k) for k in near if evidence(sc, seg, theta, u_seg, int(k)) < limit]
+    return [k for k in range(len(sc.switch_times)) if evidence(sc, seg, theta, u_seg, k) < limit]
 
 
 # ------------------------------------------------------------------------ report

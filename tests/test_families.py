@@ -179,6 +179,11 @@ def test_stage1_keeps_the_support_whose_estimate_knows_most(model, index):
     assert _worst_rel(best) < _worst_rel(candidates[0])
 
 
+def cut_to(sc, n):
+    """The scenario's first ``n`` samples."""
+    return dataclasses.replace(sc, t=sc.t[:n], y=sc.y[:n], y_clean=sc.y_clean[:n], u=sc.u[:n])
+
+
 def test_a_switch_near_the_end_has_the_evidence_of_the_samples_after_it():
     """bench_families.evidence: a slope jump k samples before the end, seen by k samples.
 
@@ -191,15 +196,10 @@ def test_a_switch_near_the_end_has_the_evidence_of_the_samples_after_it():
     seg = segment_model("thermostat")
     last = len(sc.switch_times) - 1
     j = int(np.searchsorted(sc.t, sc.switch_times[-1]))
-    values = []
-    for k in (1, 2, 4, 8, 16):
-        n = j + k
-        cut = dataclasses.replace(sc, t=sc.t[:n], y=sc.y[:n], y_clean=sc.y_clean[:n], u=sc.u[:n])
-        values.append(bf.evidence(cut, seg, [sc.truth["a"]], None, last))
+    values = [bf.evidence(cut_to(sc, j + k), seg, [sc.truth["a"]], None, last)
+              for k in (1, 2, 4, 8, 16)]  # fmt: skip
     ratios = np.array(values[1:]) / np.array(values[:-1])
     assert np.all((ratios > 4) & (ratios < 8)), ratios
     assert values[0] < DEFAULT_THRESHOLD**2 < values[-1]
-    # whole record: the last switch is weak only if it lies that close to the end
-    weak = bf.weak_switches(sc, seg, [sc.truth["a"]], None)
-    assert all(sc.t[-1] - sc.switch_times[k] < sc.dwell or sc.switch_times[k] - sc.t[0] < sc.dwell
-               for k in weak)  # fmt: skip
+    # the whole record's: only its last switch, a sample from the end, is weak
+    assert bf.weak_switches(cut_to(sc, j + 1), seg, [sc.truth["a"]], None) == [last]
