@@ -85,7 +85,9 @@ def add_missed(
         time_window: How far a refit may move each instant [s] (default one sample).
 
     Returns:
-        ``fit`` itself if nothing changed, else the refitted record.
+        ``fit`` itself if nothing changed or the change does not pay for its instants
+        (the residual sum of squares plus ``threshold^2 sigma^2`` an instant is not
+        lower), else the refitted record.
     """
     if model.jump != "velocity" or model.signed:
         return fit
@@ -131,6 +133,13 @@ def add_missed(
         if not best.rss - new.rss > threshold**2 * sigma**2:
             break
         best = new
+    # Deciding the ends again starts from a refit without their instants, which can lead
+    # the fit elsewhere: kept only where it is worth its instants, at the price that
+    # adding one must pay (measured: a thermostat's first and last switch taken out and
+    # put back, a 17 % error and a residual std 1.5x the noise, from 0.9 % and 1.0x).
+    price = threshold**2 * sigma**2
+    if best.rss + price * len(best.switch_times) > fit.rss + price * len(fit.switch_times):
+        return fit
     return best
 
 

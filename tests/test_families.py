@@ -203,3 +203,15 @@ def test_a_switch_near_the_end_has_the_evidence_of_the_samples_after_it():
     assert values[0] < DEFAULT_THRESHOLD**2 < values[-1]
     # the whole record's: only its last switch, a sample from the end, is weak
     assert bf.weak_switches(cut_to(sc, j + 1), seg, [sc.truth["a"]], None) == [last]
+
+
+def test_deciding_the_ends_again_keeps_a_fit_that_was_better():
+    """Reproduction (thermostat family seed 8, record 64): the first and last switches,
+    within a dwell of the ends, taken out and put back gave a = 0.515 (true 0.4385) and a
+    residual std 1.55x the noise, status ok; the fit before it had 0.9 % and 1.0x."""
+    sc = bf.draw("thermostat", bf.family_rng("thermostat", 8, 64))
+    res = identify("thermostat", sc.t, sc.y, dwell=sc.dwell)
+    assert res.status == "ok"
+    assert res.params["a"] == pytest.approx(sc.truth["a"], rel=0.03)
+    assert res.noise_std < 1.1 * sc.noise_std
+    assert len(res.switch_times) == len(sc.switch_times) == 3
