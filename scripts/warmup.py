@@ -20,6 +20,7 @@ DWELL MODEL_KW_JSON``.
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import json
 import os
 import subprocess
@@ -47,9 +48,19 @@ def cold() -> bool:
 
 
 def lock_path() -> Path:
-    """The file that marks a warm-up in progress (one at a time per user)."""
+    """The file that marks a warm-up in progress: one at a time per user and numba cache.
+
+    Named after the cache directory (``NUMBA_CACHE_DIR``, or the sources' own
+    ``__pycache__``): a warm-up into one cache does not keep another cache cold.
+    """
+    from numba.core import config
+
+    from impulsive_gym.estimators import _kernels
+
+    cache = config.CACHE_DIR or str(Path(_kernels.__file__).resolve().parent)
+    key = hashlib.sha1(cache.encode()).hexdigest()[:12]
     uid = os.getuid() if hasattr(os, "getuid") else "user"
-    return Path(tempfile.gettempdir()) / f"impulsive-gym-warmup-{uid}.lock"
+    return Path(tempfile.gettempdir()) / f"impulsive-gym-warmup-{uid}-{key}.lock"
 
 
 def _take_lock() -> bool:

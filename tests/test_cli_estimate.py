@@ -391,3 +391,17 @@ def test_the_warm_up_runs_stage_2_on_the_record_and_respects_its_switches(
     bad.write_text("t,y\n0,1\n")
     warmup.main(["thermostat", str(bad), "1.0", json.dumps(kw)])
     assert not (tmp_path / "warmup.lock").exists()
+
+
+def test_a_warm_up_locks_its_own_numba_cache_only(monkeypatch, tmp_path):
+    """Two caches (the user's, a benchmark's temporary one) each get their warm-up."""
+    from numba.core import config
+
+    from impulsive_gym.scripts import warmup
+
+    monkeypatch.setattr(config, "CACHE_DIR", str(tmp_path / "one"))
+    one = warmup.lock_path()
+    assert warmup.lock_path() == one
+    monkeypatch.setattr(config, "CACHE_DIR", str(tmp_path / "two"))
+    assert warmup.lock_path() != one
+    assert warmup.lock_path().parent == one.parent
