@@ -482,7 +482,7 @@ def fit_segments(
         JtJ = J.T @ J
     if np.all(np.isfinite(JtJ)):
         try:
-            cov = np.linalg.pinv(JtJ) * noise**2
+            cov = _inverse_information(JtJ) * noise**2  # inf where J cannot tell
             for i, name in enumerate(np.asarray(model.theta)[~fixed]):
                 stderr[str(name)] = float(math.sqrt(max(cov[i, i], 0.0)))
         except np.linalg.LinAlgError:
@@ -579,5 +579,35 @@ def _crlb_covariance(model, t, y_clean, u, switch_times, theta, noise_std, free_
     J = reduced(
         model, th, fit.x0, fit.eta, taus, fit.signs, dt, u_arr, y_arr, time_columns=free_times
     ).jac
-    info = J.T @ J / noise_std**2
-    return np.linalg.pinv(info)
+    return _inverse_information(J.T @ J / noise_std**2)
+
+
+FISHER_RANK_RTOL = 1e-10  # eigenvalue of the unit-diagonal information, relative, that is 0
+
+
+def _inverse_information(info: np.ndarray) -> np.ndarray:
+    """The inverse of a Fisher information matrix; inf for what it does not determine.
+
+    Scaled to a unit diagonal, eigenvalues below :data:`FISHER_RANK_RTOL` of the largest
+    are a rank deficiency (e.g. a ball's force constant over the whole record: ``g`` and
+    ``1 / m`` enter the output alike): the parameters that such a direction moves get an
+    infinite variance, where a pseudo-inverse would give them a finite, wrong one.
+    """
+    d = np.sqrt(np.clip(np.diag(info), 0.0, None))
+    n = len(d)
+    seen = d > 0
+    cov = np.zeros((n, n))
+    if seen.any():
+        scaled = info[np.ix_(seen, seen)] / np.outer(d[seen], d[seen])
+        w, v = np.linalg.eigh(scaled)
+        keep = w > FISHER_RANK_RTOL * w.max()
+        inner = (v[:, keep] / w[keep]) @ v[:, keep].T / np.outer(d[seen], d[seen])
+        cov[np.ix_(seen, seen)] = inner
+        moved = np.zeros(n, dtype=bool)
+        moved[np.flatnonzero(seen)] = np.any(np.abs(v[:, ~keep]) > 1e-6, axis=1)
+        seen &= ~moved
+    lost = ~seen
+    cov[lost, :] = np.nan
+    cov[:, lost] = np.nan
+    cov[lost, lost] = np.inf
+    return cov

@@ -252,6 +252,26 @@ def test_crlb_equals_the_linear_regression_covariance_of_a_parabola():
     assert bound == pytest.approx(expected, rel=1e-9)
 
 
+def test_the_crlb_of_what_the_record_cannot_separate_is_infinite():
+    """A constant force: ``g`` and ``1 / m`` enter ``y`` alike, no bound is finite.
+
+    Reproduction: a forced ball's family record whose PRBS input stayed at one level got
+    bounds of 7e-6 relative from a pseudo-inverse, its error 441,934 of them.
+    """
+    dt, n, std = 0.01, 300, 0.05
+    t = np.arange(n) * dt
+    u = np.full(n, 3.0)
+    y = 10.0 + 0.5 * (-9.81 + 3.0 / 2.0) * t**2
+    seg = segment_model("bouncing-ball", with_input=True)
+    bound = crlb(seg, t, y, u, [], [9.81, 0.5], std)
+    assert bound == {"g": math.inf, "m_inv": math.inf}
+    # an input that varies separates them: a parabola with a sine-driven term
+    u = 3.0 * np.sin(2.0 * t)
+    y = simulate(seg, [9.81, 0.5], [10.0, 0.0], [], [], [1.0], dt, u, n).y
+    bound = crlb(seg, t, y, u, [], [9.81, 0.5], std)
+    assert 0 < bound["g"] < math.inf and 0 < bound["m_inv"] < math.inf
+
+
 def test_the_oracle_attains_the_crlb_over_noise_seeds():
     t, y, u, times = record("bouncing-ball", 0.02, 5.0)
     model = segment_model("bouncing-ball")
