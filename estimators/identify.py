@@ -26,6 +26,7 @@ from .missed import add_missed
 from .presets import (
     DEFAULT_DWELL,
     GATE,
+    SWITCH_GATE,
     make_estimator,
     model_description,
     model_values,
@@ -53,10 +54,9 @@ SPREAD = (1.0, 0.9, 1.1)  # the multi-start of the first round (later rounds sta
 REFIT_ROUNDS = 3  # matched-filter refits and detections after the first (stage 1's) one
 REFIT_CLIP = 4.0  # robust stds of the residual beyond which a sample holds a missed switch
 REFIT_MIN_WINDOWS = 2  # clean samples needed per unknown, in filter windows
-# Stage 1's gated estimators of longer supports, in dwell bounds (select_support), and
-# their gate's threshold (noise stds; the presets', presets.GATE)
+# Stage 1's gated estimators of longer supports, in dwell bounds (select_support); their
+# gate's threshold is the presets' (presets.SWITCH_GATE)
 SUPPORT_LADDER = (1.0, 1.5, 2.0, 2.5)
-GATE_THRESHOLD = 3.0
 
 
 @dataclasses.dataclass
@@ -344,9 +344,9 @@ def run_stage1(
     # same as the wrappers' and the batched estimator's, or a gated one of a longer
     # support where that knows the unknowns better (select_support)
     est = make_estimator(name, dt, dwell=dwell, known=known, **model_kw)
-    u_est = u if model.uses_input else None
-    stage1 = est.run(t - t[0], y, u_est, diagnostics=False).final
-    stage1 = select_support(name, t, y, u_est, dwell, known, model_kw, stage1)
+    t0, u_est = t - t[0], (u if model.uses_input else None)
+    stage1 = est.run(t0, y, u_est, diagnostics=False).final
+    stage1 = select_support(name, t0, dt, y, u_est, dwell, known, model_kw, stage1)
     coefs = model_values(stage1.params)
     held = model_values(known or {})
     coefs.update(held)
@@ -361,7 +361,7 @@ def _worst_rel(estimate: Estimate) -> float:
     return max(values) if values and all(math.isfinite(v) for v in values) else math.inf
 
 
-def select_support(name, t, y, u, dwell, known, model_kw, preset: Estimate) -> Estimate:
+def select_support(name, t0, dt, y, u, dwell, known, model_kw, preset: Estimate) -> Estimate:
     """Stage 1's estimate: the preset's, or a gated one of longer filters that knows more.
 
     The rungs of :data:`SUPPORT_LADDER` are gated estimators whose filters are that many
@@ -380,22 +380,20 @@ def select_support(name, t, y, u, dwell, known, model_kw, preset: Estimate) -> E
     closed). The ladder was chosen on the scenario families' tuning seed
     (``benchmarks/bench_families.py``; its page reports the held-out seed).
 
-    Arguments as :func:`run_stage1`'s (``u``: None for a model without input);
-    ``preset``: the preset estimator's final estimate.
+    Arguments as :func:`run_stage1`'s (``t0``: the sample times from 0 [s]; ``dt``: their
+    period [s]; ``u``: None for a model without input); ``preset``: the preset
+    estimator's final estimate.
     """
     best, best_rel = preset, _worst_rel(preset)
-    t0 = t - t[0]
     for factor in SUPPORT_LADDER:
         if factor == 1.0 and name in GATE:
             continue  # that is the preset
         try:
-            est = make_estimator(
-                name, (t[-1] - t[0]) / (len(t) - 1), dwell=factor * dwell, known=known,
-                switch_gate=GATE_THRESHOLD, **model_kw,
-            )  # fmt: skip
+            est = make_estimator(name, dt, dwell=factor * dwell, known=known,
+                                 switch_gate=SWITCH_GATE, **model_kw)  # fmt: skip
         except FilterDesignError:
             continue
-        if len(t) < est.min_samples:
+        if len(t0) < est.min_samples:
             break  # the longer rungs need more samples still
         final = est.run(t0, y, u, diagnostics=False).final
         rel = _worst_rel(final)

@@ -74,7 +74,8 @@ MODELS = ("thermostat", "bouncing-ball", "rocking-block", "friction-pendulum")
 # (2.4 % and 0.7 % over 6 s). The pendulum's minors are better in the median, 0.75 %
 # against 0.81 % (p90 3.3 % against 1.1 %), and cost 2-4 us a sample less: its gate is
 # off (``switch_gate=3.0`` turns it on).
-GATE = {"thermostat": 3.0, "bouncing-ball": 3.0, "rocking-block": 3.0}
+SWITCH_GATE = 3.0
+GATE = dict.fromkeys(("thermostat", "bouncing-ball", "rocking-block"), SWITCH_GATE)
 
 # Default lower bounds on the dwell time [s] for the envs' default parameters.
 DEFAULT_DWELL = {

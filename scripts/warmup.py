@@ -55,9 +55,9 @@ def lock_path() -> Path:
     """
     from numba.core import config
 
-    from impulsive_gym.estimators import _kernels
+    from impulsive_gym.estimators._cache import _package_dir
 
-    cache = config.CACHE_DIR or str(Path(_kernels.__file__).resolve().parent)
+    cache = config.CACHE_DIR or str(_package_dir())
     key = hashlib.sha1(cache.encode()).hexdigest()[:12]
     uid = os.getuid() if hasattr(os, "getuid") else "user"
     return Path(tempfile.gettempdir()) / f"impulsive-gym-warmup-{uid}-{key}.lock"

@@ -14,10 +14,11 @@ import bench_families as bf
 
 from impulsive_gym.estimators import identify
 from impulsive_gym.estimators.filters import FilterDesignError
-from impulsive_gym.estimators.identify import GATE_THRESHOLD, SUPPORT_LADDER
+from impulsive_gym.estimators.identify import SUPPORT_LADDER, _worst_rel
 from impulsive_gym.estimators.presets import (
     DESIGN,
     MODELS,
+    SWITCH_GATE,
     design,
     make_estimator,
     model_description,
@@ -154,10 +155,6 @@ def test_no_instant_is_reported_past_the_record():
     assert (hits, false) == (len(sc.switch_times), 0)
 
 
-def _worst_rel(estimate):
-    return max(estimate.rel_stderr.values())
-
-
 @pytest.mark.parametrize(("model", "index"), [("rocking-block", 0), ("friction-pendulum", 1)])
 def test_stage1_keeps_the_support_whose_estimate_knows_most(model, index):
     """identify's stage 1: the preset's or a gated rung's (longer filters), least stderr."""
@@ -168,7 +165,7 @@ def test_stage1_keeps_the_support_whose_estimate_knows_most(model, index):
     preset = make_estimator(model, sc.dt, dwell=sc.dwell, **sc.identify_kwargs)
     candidates = [preset.run(t0, sc.y, u, diagnostics=False).final]
     for factor in SUPPORT_LADDER:
-        est = make_estimator(model, sc.dt, dwell=factor * sc.dwell, switch_gate=GATE_THRESHOLD,
+        est = make_estimator(model, sc.dt, dwell=factor * sc.dwell, switch_gate=SWITCH_GATE,
                              **sc.identify_kwargs)  # fmt: skip
         final = est.run(t0, sc.y, u, diagnostics=False).final
         if final.gated:

@@ -7,8 +7,14 @@ import pytest
 
 from impulsive_gym.envs.rollout import rollout
 from impulsive_gym.estimators import identify, segments
-from impulsive_gym.estimators.identify import GATE_THRESHOLD, SUPPORT_LADDER
-from impulsive_gym.estimators.presets import DESIGN, design, make_estimator, model_description
+from impulsive_gym.estimators.identify import SUPPORT_LADDER
+from impulsive_gym.estimators.presets import (
+    DESIGN,
+    SWITCH_GATE,
+    design,
+    make_estimator,
+    model_description,
+)
 from impulsive_gym.estimators.refine import (
     RefineError,
     crlb,
@@ -460,5 +466,5 @@ def test_stage1_keeps_the_preset_where_every_gap_is_shorter_than_a_longer_suppor
     preset = make_estimator("thermostat", 0.02, dwell=2.0).run(t, y, diagnostics=False).final
     assert res.params_stage1 == preset.params
     for factor in SUPPORT_LADDER[1:]:
-        est = make_estimator("thermostat", 0.02, dwell=factor * 2.0, switch_gate=GATE_THRESHOLD)
+        est = make_estimator("thermostat", 0.02, dwell=factor * 2.0, switch_gate=SWITCH_GATE)
         assert not est.run(t, y, diagnostics=False).final.gated
