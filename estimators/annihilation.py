@@ -829,8 +829,7 @@ class AnnihilationEstimator:
         :attr:`ident`, :attr:`gamma`, :attr:`zeta` (row 0).
         """
         if self._masked:
-            self._in_active[:] = 1
-            self._masked = False
+            self._unmask()
         self._in_y[0] = y
         self._in_u[0] = u
         K.process(*self._args, self._no_rec)
@@ -881,9 +880,13 @@ class AnnihilationEstimator:
             self._in_active[:] = active
             self._masked = True
         elif self._masked:
-            self._in_active[:] = 1
-            self._masked = False
+            self._unmask()
         K.process(*self._args, self._no_rec)
+
+    def _unmask(self) -> None:
+        """Every stream takes the next sample again (after an ``active`` mask)."""
+        self._in_active[:] = 1
+        self._masked = False
 
     def run(
         self,
