@@ -19,7 +19,7 @@ import numpy as np
 from gymnasium import spaces
 
 from impulsive_gym.estimators import AnnihilationEstimator
-from impulsive_gym.estimators.online import OnlineEstimate, OnlineIdentifier
+from impulsive_gym.estimators.online import OnlineIdentifier
 
 _F32_MAX = float(np.finfo(np.float32).max)
 
@@ -271,39 +271,36 @@ class EstimatorWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         return preset_kwargs(base, self._known)
 
     def _feed(self, t: float, y: float, u: float, t_now: float) -> None:
+        # the identifier's fast path and one read of the estimator's row: the running
+        # estimate's objects (Estimate, OnlineEstimate) would cost a fifth of a step
         ident = self.identifier
-        out = ident.update(t, y, u if ident.uses_input else None)
-        last = ident.switch_times[-1] if ident.switch_times else 0.0
-        self._set(out, max(t_now - last, 0.0))
-
-    def _set(self, out: OnlineEstimate | None, since: float = 0.0) -> None:
-        names = self.param_names
-        if out is None:  # nothing processed yet
-            nan = dict.fromkeys(names, math.nan)
-            est = EstimateInfo(
-                nan, dict.fromkeys(names, math.inf), False, math.nan, math.nan, 0, 0, (), (), since
-            )
+        est = ident.estimator
+        est.check_time(t)
+        fresh = ident.push(y, u if ident.uses_input else 0.0)
+        row = est.out_row()
+        params, rel = est.row_params(row)
+        k = 2 * len(params)
+        ok = row[k + 2] != 0 and ident.moved
+        since = ident.time_since_switch(t_now)
+        self._estimate = EstimateInfo(
+            params, rel, ok, row[k], row[k + 1], int(row[k + 4]), int(row[k + 5]),
+            ident.switch_tuple, fresh, since,
+        )  # fmt: skip
+        if self._hold and not ok:
+            feats = self._features[: len(params)]  # the value held since the last 1
         else:
-            e = out.estimate  # its dicts are made afresh at each sample: no copies
-            est = EstimateInfo(
-                e.params,
-                e.rel_stderr,
-                out.identifiable,
-                e.gamma,
-                e.zeta,
-                e.n_samples,
-                e.n_missing,
-                out.switch_times,
-                out.new_switches,
-                since,
-            )
-        self._estimate = est
-        if self._hold and out is not None and not est.identifiable:
-            feats = self._features[: len(names)]  # the value held since the last 1
-        else:
-            feats = [_finite32(est.params[n]) for n in names]
+            feats = [_finite32(v) for v in params.values()]
         # the features as plain floats (building a numpy array of them cost 0.45 us more)
-        self._features = [*feats, _finite32(since), 1.0 if est.identifiable else 0.0]
+        self._features = [*feats, _finite32(since), 1.0 if ok else 0.0]
+
+    def _set_empty(self) -> None:
+        """The estimate before any sample (an input-driven plant's first step)."""
+        names = self.param_names
+        self._estimate = EstimateInfo(
+            dict.fromkeys(names, math.nan), dict.fromkeys(names, math.inf), False, math.nan,
+            math.nan, 0, 0, (), (), 0.0,
+        )  # fmt: skip
+        self._features = [0.0] * (len(names) + 2)
 
     def _observation(self, obs: Any) -> Any:
         n_p = len(self.param_names)
@@ -343,7 +340,7 @@ class EstimatorWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             )
         self.identifier.reset()
         self._pending = None
-        self._set(None)
+        self._set_empty()
         if self.identifier.uses_input:
             self._pending = (float(info["t"]), float(info["y_measured"]))
         else:

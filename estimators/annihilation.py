@@ -764,21 +764,36 @@ class AnnihilationEstimator:
     def _params_of(self, values: np.ndarray) -> dict[str, np.ndarray]:
         return {name: values[..., p] for p, name in enumerate(self.param_names)}
 
-    def _estimate(self, i: int = 0) -> Estimate:
+    def out_row(self, i: int = 0) -> list[float]:
+        """Stream ``i``'s running estimate as one list of floats (the fast path's read).
+
+        ``P`` reported values, their ``P`` relative standard errors, then ``gamma``,
+        ``zeta``, identifiable (1/0), gated (1/0), samples processed, NaN samples held:
+        the fields of :class:`Estimate`, read from the estimator's state in one call.
+        """
+        return self._out[i].tolist()
+
+    def row_params(self, row: list[float]) -> tuple[dict[str, float], dict[str, float]]:
+        """The ``params`` and ``rel_stderr`` dicts of an :meth:`out_row`."""
         names = self.param_names
-        row = self._out[i].tolist()
-        k = 2 * len(names)
         # dict literals where they can be (measured: dict(zip(..., strict=True)) twice
         # cost 1.9 us a sample, the literals 0.4 us, a comprehension in between)
-        if k == 2:
-            params, rel = {names[0]: row[0]}, {names[0]: row[1]}
-        elif k == 4:
+        if len(names) == 1:
+            return {names[0]: row[0]}, {names[0]: row[1]}
+        if len(names) == 2:
             n0, n1 = names
-            params, rel = {n0: row[0], n1: row[1]}, {n0: row[2], n1: row[3]}
-        else:
-            P = k // 2
-            params = {name: row[p] for p, name in enumerate(names)}
-            rel = {name: row[P + p] for p, name in enumerate(names)}
+            return {n0: row[0], n1: row[1]}, {n0: row[2], n1: row[3]}
+        P = len(names)
+        return (
+            {name: row[p] for p, name in enumerate(names)},
+            {name: row[P + p] for p, name in enumerate(names)},
+        )
+
+    def estimate(self, i: int = 0) -> Estimate:
+        """Stream ``i``'s running estimate."""
+        row = self._out[i].tolist()
+        k = 2 * len(self.param_names)
+        params, rel = self.row_params(row)
         return Estimate(
             params,
             row[k + 2] != 0,
@@ -814,12 +829,16 @@ class AnnihilationEstimator:
                 f"update() feeds a single stream; this estimator has {self.num}: "
                 "use update_streams()"
             )
+        self.check_time(t)
+        self.step(y, 0.0 if u is None else u)
+        return self.estimate(0)
+
+    def check_time(self, t: float) -> None:
+        """Raise :class:`EstimatorInputError` unless ``t`` is the next sample's ``n dt``."""
         n = self._n.item(0)
         expected = n * self.dt
         if self._off_grid(t, expected):
             raise self._grid_error(n, t, expected)
-        self.step(y, 0.0 if u is None else u)
-        return self._estimate(0)
 
     def step(self, y: float, u: float = 0.0) -> None:
         """:meth:`update` without the time check and the result object (the fast path).
@@ -930,7 +949,7 @@ class AnnihilationEstimator:
                 Q = rows[:, P + 2 :].T.reshape(d.n_groups, len(d.rows), d.n_cols, n)
                 point = pointwise_eigenvalues(Q, d.n_square)
         values = self._reported(theta)
-        return RunResult(t, self._params_of(values), point, gamma, zeta, self._estimate(0))
+        return RunResult(t, self._params_of(values), point, gamma, zeta, self.estimate(0))
 
     def _run_rows(self, y: np.ndarray, u: np.ndarray, every: int, diag: bool) -> np.ndarray:
         """The samples of stream 0 through the kernel (:func:`~._kernels.process`).

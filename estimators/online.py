@@ -29,7 +29,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .annihilation import AnnihilationEstimator, Estimate
+from .annihilation import AnnihilationEstimator, Estimate, EstimatorInputError
 from .presets import DEFAULT_DWELL, MODELS, make_estimator
 from .switching import (
     DEFAULT_THRESHOLD,
@@ -225,11 +225,12 @@ def detector_for(
 
 def may_start_matched_filter(moved: bool, est: Estimate) -> bool:
     """Whether the matched filter can start: motion and every unknown within DETECT_RTOL."""
-    return (
-        moved
-        and all(r < DETECT_RTOL for r in est.rel_stderr.values())
-        and all(math.isfinite(v) and v != 0 for v in est.params.values())
-    )
+    return moved and _known_well(est.params.values(), est.rel_stderr.values())
+
+
+def _known_well(values, rels) -> bool:
+    """Every value finite and nonzero, every relative standard error below DETECT_RTOL."""
+    return all(r < DETECT_RTOL for r in rels) and all(math.isfinite(v) and v != 0 for v in values)
 
 
 def matched_coefficients(
@@ -343,6 +344,7 @@ class OnlineIdentifier:
             self._ub = np.zeros((1, _BUFFER))
             self._y0, self._u0 = self._yb[0], self._ub[0]
             self._count = np.zeros(1, dtype=np.int64)
+            self._push = self.detector.feeder(self._yb, self._ub, self._count)
             matched = self.detector.model is not None
             self._matched = matched
             self._reads_u = matched and self.detector.model.uses_input
@@ -355,17 +357,19 @@ class OnlineIdentifier:
         self.switch_times: collections.deque[float] = collections.deque(maxlen=MAX_SWITCHES)
         self.n_switches = 0  # every instant detected since the reset
         self._switch_tuple: tuple[float, ...] = ()
-        self.last: OnlineEstimate | None = None
 
     def _flush(self) -> tuple[float, ...]:
         """Hand the buffered samples to the detector; the instants they decided."""
-        det = self.detector
         self._count[0] = self._k
-        det.push_chunk(self._yb, self._ub, self._count)
+        self._push()
         self._k = 0
-        self._left = min(int(det.due[0] - det.n_samples[0]), _BUFFER)
-        self._moved = bool(det.moved[0])
-        k = int(det.counts[0])
+        return self._decided()
+
+    def _decided(self) -> tuple[float, ...]:
+        """After a detector call: when the next one is due, the gate, the new instants."""
+        det = self.detector
+        n, due, self._moved, k = det.status(0)
+        self._left = min(due - n, _BUFFER)
         return tuple(det.times[0, :k].tolist()) if k else ()
 
     def update(self, t: float, y: float, u: float | None = None) -> OnlineEstimate:
@@ -374,7 +378,28 @@ class OnlineIdentifier:
         The detector takes the sample into a buffer; a compiled call decides once a
         block is due (or the buffer is full), so most samples cost a few stores.
         """
-        est = self.estimator.update(t, y, u)
+        est = self.estimator
+        if u is None and self.uses_input:
+            raise EstimatorInputError(f"model {est.model.name!r} needs the input u")
+        est.check_time(t)
+        fresh = self.push(y, 0.0 if u is None else u)
+        e = est.estimate(0)
+        return OnlineEstimate(
+            e, bool(e.identifiable and self._moved), self._switch_tuple, fresh,
+            self.time_since_switch(t),
+        )  # fmt: skip
+
+    def push(self, y: float, u: float = 0.0) -> tuple[float, ...]:
+        """:meth:`update` without the time check and the result object (the fast path).
+
+        The running estimate is then in :meth:`~.annihilation.AnnihilationEstimator.out_row`
+        of :attr:`estimator`, the switches in :attr:`switch_times`.
+
+        Returns:
+            The instants this sample decided [s].
+        """
+        est = self.estimator
+        est.step(y, u)
         k = self._k
         self._y0[k] = y
         if self._reads_u:
@@ -384,21 +409,27 @@ class OnlineIdentifier:
         fresh: tuple[float, ...] = ()
         if self._left <= 0:
             fresh = self._flush()
-        if self._waiting and self._moved and may_start_matched_filter(True, est):
-            if self._k:
-                fresh += self._flush()
-            new = start_matched_filter(self.detector, 0, self.estimator, est.params)
-            self._left = min(int(self.detector.due[0] - self.detector.n_samples[0]), _BUFFER)
-            self._waiting = False
-            fresh += tuple(new.tolist())
+        if self._waiting and self._moved:
+            params, rel = est.row_params(est.out_row())
+            if _known_well(params.values(), rel.values()):
+                if self._k:
+                    fresh += self._flush()
+                start_matched_filter(self.detector, 0, est, params)
+                self._waiting = False
+                fresh += self._decided()
         if fresh:
             self.switch_times.extend(fresh)
             self.n_switches += len(fresh)
             self._switch_tuple = tuple(self.switch_times)
             self._last_switch = fresh[-1]
+        return fresh
+
+    @property
+    def switch_tuple(self) -> tuple[float, ...]:
+        """:attr:`switch_times` as a tuple (made once a switch is detected, not per read)."""
+        return self._switch_tuple
+
+    def time_since_switch(self, t: float) -> float:
+        """Time from the last detected instant (or ``t = 0``) to ``t`` [s], at least 0."""
         since = t - self._last_switch
-        self.last = OnlineEstimate(
-            est, bool(est.identifiable and self._moved), self._switch_tuple, fresh,
-            since if since > 0.0 else 0.0,
-        )  # fmt: skip
-        return self.last
+        return since if since > 0.0 else 0.0

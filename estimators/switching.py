@@ -101,7 +101,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 
 import numpy as np
 from numba import njit
@@ -966,6 +966,15 @@ class StreamDetector:
         """Whether each stream's matched filter runs (bool)."""
         return self._iv[:, _M_ON] != 0
 
+    def status(self, i: int) -> tuple[int, int, bool, int]:
+        """Stream ``i``'s samples, :attr:`due`, motion gate and :attr:`counts`, as numbers.
+
+        One stream's entries of those views, read without making an array of each
+        (four views cost 5 us, a sample's work several times over).
+        """
+        iv = self._iv
+        return iv.item(i, _N), iv.item(i, _DUE), iv.item(i, _G_OPEN) != 0, iv.item(i, _OUT_N)
+
     def new(self, i: int) -> np.ndarray:
         """The instants [s] stream ``i`` decided in the last call (a copy)."""
         return self._out[i, 0, : min(int(self._iv[i, _OUT_N]), self._out.shape[2])].copy()
@@ -1013,6 +1022,40 @@ class StreamDetector:
         if most > self._cap:
             self._check(most)
         return self.counts
+
+    def feeder(self, y: np.ndarray, u: np.ndarray, count: np.ndarray) -> Callable[[], None]:
+        """:meth:`push_chunk` of fixed buffers, as a call without arguments (the fast path).
+
+        The buffers are filled in place between calls; the call's arguments are bound
+        once (building them and unboxing the views cost as much as the call's work on a
+        block of a few samples).
+
+        Args:
+            y: ``(N, M)`` C-contiguous float64 outputs.
+            u: ``(N, M)`` C-contiguous float64 inputs.
+            count: ``(N,)`` int64, the samples of each stream in the buffers.
+
+        Raises:
+            ValueError: If a buffer has another shape, dtype or layout.
+        """
+        N = self.n_streams
+        for name, a, dtype, ndim in (("y", y, np.float64, 2), ("u", u, np.float64, 2),
+                                     ("count", count, np.int64, 1)):  # fmt: skip
+            if not (isinstance(a, np.ndarray) and a.dtype == dtype and a.ndim == ndim
+                    and a.shape[0] == N and a.flags.c_contiguous):  # fmt: skip
+                raise ValueError(
+                    f"{name} must be a C-contiguous {np.dtype(dtype).name} array of "
+                    f"{ndim} dimension(s) and {N} rows, actual value: {a!r}"
+                )
+        args = (-1, y, u, count, *self._args, *self._tail, self._none)
+        cap = self._cap
+
+        def push() -> None:
+            most = detect_run(*args)
+            if most > cap:
+                self._check(most)
+
+        return push
 
     def start(
         self,

@@ -120,9 +120,9 @@ def test_a_plant_at_rest_under_noise_is_never_identifiable(env_id):
     env = EstimatorWrapper(gym.make(env_id, dt=dt, noise_std=0.005, max_episode_steps=None))
     start = {"theta0": 0.0} if "Block" in env_id else {"y0": 0.0}
     env.reset(seed=0, options=start)
-    flags = [env.step(np.zeros(1, np.float32))[4]["estimate"].identifiable for _ in range(800)]
-    assert not any(flags)
-    assert env.identifier.last.estimate.n_samples > 700
+    infos = [env.step(np.zeros(1, np.float32))[4]["estimate"] for _ in range(800)]
+    assert not any(e.identifiable for e in infos)
+    assert infos[-1].n_samples > 700
 
 
 def test_same_seed_same_bytes():
