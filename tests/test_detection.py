@@ -246,6 +246,51 @@ def test_a_late_start_replays_its_bounded_history():
     assert np.max(np.abs(found - kept)) < 0.03
 
 
+def test_a_feeder_pushes_what_push_chunk_pushes_and_status_reads_the_views():
+    taus = [5.0 + 6.1 * k for k in range(9)]
+    _, y = thermostat(taus, duration=60.0, seed=2)
+    chunk = 7
+    a = StreamDetector(1, 0.02, gate=0.25, matched=MatchedSpec(THERMO, FILT))
+    b = StreamDetector(1, 0.02, gate=0.25, matched=MatchedSpec(THERMO, FILT))
+    yb, ub, count = np.zeros((1, chunk)), np.zeros((1, chunk)), np.zeros(1, dtype=np.int64)
+    push = b.feeder(yb, ub, count)
+    found_a, found_b = [], []
+    for k0 in range(0, len(y), chunk):
+        part = y[k0 : k0 + chunk]
+        if k0 == 50 * chunk:
+            found_a.append(a.start(0, {"a": 1.3}, sigma=0.1))
+            found_b.append(b.start(0, {"a": 1.3}, sigma=0.1))
+        a.push_chunk(part[None].copy(), np.zeros((1, len(part))), np.array([len(part)]))
+        yb[0, : len(part)], count[0] = part, len(part)
+        push()
+        found_a.append(a.new(0))
+        found_b.append(b.new(0))
+        n, due, moved, k = b.status(0)
+        assert (n, due, moved, k) == (
+            int(b.n_samples[0]),
+            int(b.due[0]),
+            bool(b.moved[0]),
+            int(b.counts[0]),
+        )
+    np.testing.assert_array_equal(np.concatenate(found_b), np.concatenate(found_a))
+    assert len(np.concatenate(found_b)) >= 5
+
+
+@pytest.mark.parametrize(
+    ("y", "u", "count", "bad"),
+    [
+        (np.zeros((1, 4), np.float32), np.zeros((1, 4)), np.zeros(1, np.int64), "y"),
+        (np.zeros((1, 4)), np.zeros((1, 8))[:, ::2], np.zeros(1, np.int64), "u"),
+        (np.zeros((1, 4)), np.zeros((1, 4)), np.zeros(2, np.int64), "count"),
+        (np.zeros((1, 4)), np.zeros((1, 4)), [0], "count"),
+    ],
+)
+def test_a_feeder_refuses_buffers_it_cannot_fill_in_place(y, u, count, bad):
+    det = StreamDetector(1, 0.02, gate=0.25)
+    with pytest.raises(ValueError, match=f"^{bad} must be a C-contiguous"):
+        det.feeder(y, u, count)
+
+
 # ----------------------------------------------------------------------- a dropped ball
 
 BALL = model_description("bouncing-ball")
