@@ -46,7 +46,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.signal import fftconvolve
 
 from .refine import RefineError, SegmentFit, fit_segments
 from .segments import SegmentModel, simulate
@@ -188,6 +187,10 @@ def _scan(model, base, t, y, u, ok, dwell, sigma, fixed):
 
 def _ahead(x, kernel):
     """``sum_k kernel_k x_{i + 1 + k}`` for ``i = 0 .. n - 2`` (along ``x``'s first axis)."""
+    # imported here: scipy.signal (with scipy.stats) costs a second at import, more than
+    # the rest of the package, and only this search uses it
+    from scipy.signal import fftconvolve
+
     n = len(x)
     full = fftconvolve(x, kernel[::-1].reshape((-1,) + (1,) * (x.ndim - 1)), axes=0)
     return full[n : 2 * n - 1]
