@@ -228,3 +228,31 @@ def test_paired_ratios_divide_by_the_reference_blocks_beside_each_block(monkeypa
     rate, ratio = speed.paired(reference, slower, 1.0)
     assert ratio == pytest.approx(1.5, rel=1e-9)  # 3 counted a call, half the calls a second
     assert rate == pytest.approx(3.0 / 2e-4, rel=1e-9)
+
+
+def test_a_command_imports_only_what_it_runs():
+    # estimate needs the estimators: not the agents' stack, nor scipy.signal (a second)
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "from click.testing import CliRunner\n"
+        "from impulsive_gym.scripts.main import cli\n"
+        "r = CliRunner().invoke(cli, ['estimate', '--help'])\n"
+        "assert r.exit_code == 0, r.output\n"
+        "print(sorted(m for m in ('impulsive_gym.agents', 'scipy.signal', "
+        "'impulsive_gym.scripts.train') if m in sys.modules))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
+
+
+def test_every_command_is_listed_and_an_unknown_one_is_refused_by_name():
+    result = CliRunner().invoke(cli, ["--help"])
+    assert result.exit_code == 0
+    for name in ("bench", "estimate", "evaluate", "list", "reproduce", "simulate", "train"):
+        assert f"  {name} " in result.output
+    result = CliRunner().invoke(cli, ["estimat"])
+    assert result.exit_code == 2
+    assert "No such command 'estimat'" in result.output
