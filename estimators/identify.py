@@ -82,6 +82,12 @@ class Identification:
         rel_stderr: Relative standard error of each entry of ``params`` (stage 2's from
             the fit, stage 1's from the estimator).
         refine_note: Why stage 2's fit was not used (empty when it was, or at stage 1).
+        cut_at: Where the switches found crowd (closer than the filter's support), the
+            estimate is that of the record before this instant [s], cut half a support
+            before the first crowded pair (again where they crowd in the part kept, up
+            to :data:`MAX_CUTS` times, keeping at least :data:`CUT_KEEPS` of the
+            samples); ``switch_times`` after it are the first detection's. None: the
+            whole record was used.
     """
 
     params_stage1: dict[str, float]
@@ -98,6 +104,7 @@ class Identification:
     reason: str = ""
     rel_stderr: dict[str, float] = dataclasses.field(default_factory=dict)
     refine_note: str = ""
+    cut_at: float | None = None
 
 
 def identify(
@@ -134,19 +141,57 @@ def identify(
 
     Returns:
         The identification; its ``status`` says whether to trust it (see
-        :class:`Identification`).
+        :class:`Identification`). Where the switches found at stage 2 crowd (closer
+        than the filter's support), the record is cut before them and identified again
+        (``cut_at``).
     """
     if stage not in (1, 2):
         raise ValueError(f"stage must be 1 or 2, actual value: {stage!r}")
     with_input = _ball_input(u, with_input) if name == "bouncing-ball" else bool(with_input)
+    args = (dwell, with_input, threshold, alpha, g, known)
+    result, crowded, support = _identify_part(name, t, y, u, stage, *args)
+    if stage == 1 or crowded is None:
+        return result
+    # switches crowd: refine on the record before them (again where they crowd there)
+    t = np.asarray(t, dtype=float)
+    for _ in range(MAX_CUTS):
+        end = crowded - 0.5 * support
+        keep = t < end
+        if not keep.sum() >= CUT_KEEPS * len(t):
+            break
+        part, crowded, _ = _identify_part(
+            name, t[keep], np.asarray(y)[keep], None if u is None else np.asarray(u)[keep],
+            stage, *args,
+        )  # fmt: skip
+        if crowded is None:
+            if part.status == "ok":
+                later = np.sort(np.asarray(result.switch_times, dtype=float))
+                part.switch_times = np.concatenate([part.switch_times, later[later >= end]])
+                part.cut_at = float(end)
+                return part
+            break
+    return result
+
+
+MAX_CUTS = 4  # cuts of a record where switches crowd, each before the first crowded pair
+CUT_KEEPS = 0.5  # the least part of the record (in samples) that a cut may keep
+
+
+def _identify_part(name, t, y, u, stage, dwell, with_input, threshold, alpha, g, known):
+    """Stages 1 (and 2) and the judgement on one record.
+
+    Returns:
+        The identification, the first crowded switch instant [s] (None unless the
+        switches crowd, :func:`_first_crowded`), and the filter's support [s].
+    """
     first = run_stage1(name, t, y, u, dwell, with_input, threshold, alpha, g, known)
     if stage == 1:
         result = _result(name, first.coefs, None, first.det.times, first.sigma, first.det, 1)
     else:
         result = run_stage2(first)
     result.stage1 = first.stage1
-    _judge(result, first, stage)
-    return result
+    crowded = _judge(result, first, stage)
+    return result, crowded, first.filt.support
 
 
 def _ball_input(u: np.ndarray | None, with_input: bool | None) -> bool:
@@ -180,7 +225,7 @@ def unphysical(values: dict[str, float]) -> str:
     return ""
 
 
-def _judge(result: Identification, first: StageOne, stage: int) -> None:
+def _judge(result: Identification, first: StageOne, stage: int) -> float | None:
     """Set ``status``, ``reason`` and ``rel_stderr`` (:class:`Identification`).
 
     From ``first`` (stage 1 and the record): a record whose variance is below
@@ -189,6 +234,9 @@ def _judge(result: Identification, first: StageOne, stage: int) -> None:
     annihilate what precedes it), closer than :data:`DWELL_BROKEN` supports break the
     method's assumption (a window then holds both): nothing is identifiable. Where
     stage 2 failed, ``params`` fall back to stage 1's.
+
+    Returns:
+        The first of the first two switches that crowd [s], None where none do.
     """
     rtol, sigma, support = first.rtol, first.sigma, first.filt.support
     var = float(np.nanvar(first.y_det))
@@ -211,8 +259,9 @@ def _judge(result: Identification, first: StageOne, stage: int) -> None:
     times = np.sort(np.asarray(result.switch_times, dtype=float))
     times = times[times >= float(first.t[0]) + support]
     gaps = np.diff(times)
-    if len(gaps) and not gaps.min() >= DWELL_BROKEN * support:
-        k = int(np.argmin(gaps))
+    crowd = np.flatnonzero(~(gaps >= DWELL_BROKEN * support))
+    if len(crowd):
+        k = int(crowd[0])
         to_stage1()
         result.status = "not_identifiable"
         result.reason = (
@@ -220,7 +269,7 @@ def _judge(result: Identification, first: StageOne, stage: int) -> None:
             f"filter's support {support:.3g} s (the dwell bound) allows: pass a smaller "
             "dwell, or cut the record where the switches crowd"
         )
-        return
+        return float(times[k])
     ok1 = stage1 is not None and stage1.identifiable and not unphysical(stage1.params)
     why1 = "" if ok1 else _not_identifiable(result.params_stage1, rel1, rtol, "stage 1")
     if stage == 1:

@@ -135,11 +135,14 @@ def estimate(
 
     Prints JSON: {"model", "stage", "status", "reason", "params", "params_stage1",
     "switch_times", "noise_std", "n_samples", "dt", "identifiable", "rel_stderr",
-    "n_missing"}. "params" is the refined estimate (stage 2) or the annihilation
-    estimate (--stage 1); "switch_times" [s, on FILE's time axis] are the detected
-    instants and "noise_std" the noise level estimated from the data (the fit's residual
-    std at stage 2). The switching instants need not be known. For bouncing-ball a
-    non-zero input column u makes the mass m identifiable and is then used.
+    "n_missing", "cut_at"}. "params" is the refined estimate (stage 2) or the
+    annihilation estimate (--stage 1); "switch_times" [s, on FILE's time axis] are the
+    detected instants and "noise_std" the noise level estimated from the data (the fit's
+    residual std at stage 2). The switching instants need not be known. For
+    bouncing-ball a non-zero input column u makes the mass m identifiable and is then
+    used. "cut_at" [s, on FILE's time axis]: where the switches found crowd (closer than
+    the filter's support), stage 2 estimates from the record before this instant (also
+    said on stderr); null when it used the whole record.
 
     "status" is "ok", "refine_failed" (stage 2 failed, diverged or did not move:
     "params" are stage 1's) or "not_identifiable" (no stage gave a finite, physical
@@ -211,10 +214,17 @@ def estimate(
                 "identifiable": result.status != "not_identifiable",
                 "rel_stderr": {k: _finite_or_none(v) for k, v in rel.items()},
                 "n_missing": final.n_missing,
+                "cut_at": None if result.cut_at is None else t_first + result.cut_at,
             },
             indent=2,
         )
     )
+    if result.cut_at is not None:
+        click.echo(
+            f"note: the switches found crowd after t = {t_first + result.cut_at:.6g} s; "
+            "the estimate is that of the record before it",
+            err=True,
+        )
     if result.status != "ok":
         click.echo(f"warning: {result.status}: {result.reason}", err=True)
     if result.status == "not_identifiable":

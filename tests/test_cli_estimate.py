@@ -14,6 +14,7 @@ KEYS = {
     "stage",
     "status",
     "reason",
+    "cut_at",
     "params",
     "params_stage1",
     "switch_times",
@@ -405,3 +406,25 @@ def test_a_warm_up_locks_its_own_numba_cache_only(monkeypatch, tmp_path):
     monkeypatch.setattr(config, "CACHE_DIR", str(tmp_path / "two"))
     assert warmup.lock_path() != one
     assert warmup.lock_path().parent == one.parent
+
+
+def test_estimate_says_where_it_cut_a_record_whose_switches_crowd(tmp_path):
+    # the rocking-block family's record 150 of seed 1 (tests/test_families.py), on a time
+    # axis that starts at 100 s
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    import bench_families as bf
+
+    sc = bf.draw("rocking-block", bf.family_rng("rocking-block", 1, 150))
+    rows = [[100.0 + a, b, c] for a, b, c in zip(sc.t, sc.y, sc.u, strict=True)]
+    path = write_rows(tmp_path / "block.csv", ["t", "y", "u"], rows)
+    alpha = f"alpha={sc.identify_kwargs['alpha']!r}"
+    result = invoke("estimate", "rocking-block", path, "--dwell", sc.dwell, "--known", alpha)
+    assert result.exit_code == 0, result.output
+    out = json.loads(result.stdout)
+    assert out["status"] == "ok"
+    assert out["params"]["p2"] == pytest.approx(sc.truth["p2"], rel=0.01)
+    assert 100.0 + sc.t[len(sc.t) // 2] < out["cut_at"] < 100.0 + sc.t[-1]
+    assert f"crowd after t = {out['cut_at']:.6g} s" in result.stderr

@@ -212,3 +212,34 @@ def test_deciding_the_ends_again_keeps_a_fit_that_was_better():
     assert res.params["a"] == pytest.approx(sc.truth["a"], rel=0.03)
     assert res.noise_std < 1.1 * sc.noise_std
     assert len(res.switch_times) == len(sc.switch_times) == 3
+
+
+@pytest.mark.parametrize("index", [76, 150])
+def test_where_switches_crowd_the_record_before_them_is_identified(index):
+    """Reproduction (rocking-block family seed 1, records 76 and 150): the rocking decays,
+    false detections in its fast tail crowd (0.028 s and 0.039 s apart, under the filter's
+    support) and identify gave stage 1's p2, 15 % and 5 % off, status not_identifiable."""
+    sc = bf.draw("rocking-block", bf.family_rng("rocking-block", 1, index))
+    res = identify(sc.model, sc.t, sc.y, sc.u, dwell=sc.dwell, **sc.identify_kwargs)
+    assert res.status == "ok"
+    assert res.params["p2"] == pytest.approx(sc.truth["p2"], rel=0.01)
+    assert res.cut_at is not None and sc.t[len(sc.t) // 2] < res.cut_at < sc.t[-1]
+    # the instants after the cut are still reported (the first detection's)
+    assert np.max(res.switch_times) > res.cut_at
+    before = res.switch_times[res.switch_times < res.cut_at]
+    assert np.all(np.diff(before) > 0) and len(before) == len(res.fit.switch_times)
+    # the whole record, identified without a cut, crowds
+    whole = sys.modules["impulsive_gym.estimators.identify"]._identify_part(
+        sc.model,
+        sc.t,
+        sc.y,
+        sc.u,
+        2,
+        sc.dwell,
+        False,
+        DEFAULT_THRESHOLD,
+        sc.identify_kwargs["alpha"],
+        9.81,
+        None,
+    )
+    assert whole[1] is not None and whole[0].status == "not_identifiable"
