@@ -48,6 +48,10 @@ MAX_ROUNDS = 3
 # Plants whose switches the model itself places: the pendulum's friction flips where
 # y' = 0 (eq. 36), the block's impacts are where theta = 0 (sgn theta in Housner's law).
 EVENTS = {"friction-pendulum": "extremum", "rocking-block": "zero"}
+# How far from the record's ends the fitted trajectory's own events count as instants, in
+# half-windows of the events' fits: an event nearer an end than its timing error may lie
+# past it in truth (a false alarm), one farther is found as often as it is real.
+EVENT_EDGE = 0.02
 POLISH_WINDOW = 0.05  # how far the final fit may move an event, in half-windows
 POLISH_SIGNIFICANCE = 3.0  # stds of chi^2_K by which the freed instants must lower the RSS
 SPREAD = (1.0, 0.9, 1.1)  # the multi-start of the first round (later rounds start from it)
@@ -667,7 +671,7 @@ def _identify_events(seg, t, y, y_det, u, coefs, det, sigma, dwell, threshold, n
             tau
             for tau in _events(kind, t, fit.y_fit)
             if (not len(new) or np.min(np.abs(new - tau)) > 2 * half)
-            and t[0] + 0.1 * half < tau < t[-1] - 0.1 * half
+            and t[0] + EVENT_EDGE * half < tau < t[-1] - EVENT_EDGE * half
         ]
         times = np.sort(np.concatenate([new, extra]))
         # Instants moved towards one event are merged, for the same reason.

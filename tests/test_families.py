@@ -243,3 +243,16 @@ def test_where_switches_crowd_the_record_before_them_is_identified(index):
         None,
     )
     assert whole[1] is not None and whole[0].status == "not_identifiable"
+
+
+@pytest.mark.parametrize(("index", "end_gap"), [(10, 0.099), (69, 0.131)])
+def test_a_reversal_just_before_the_record_ends_is_found(index, end_gap):
+    """Reproduction (friction-pendulum family seed 1, records 10 and 69): the last reversal,
+    0.099 s and 0.131 s before the record's end (0.09 and 0.09 half-windows of the events'
+    fits), was the fitted trajectory's own event but left out as too near the end."""
+    sc = bf.draw("friction-pendulum", bf.family_rng("friction-pendulum", 1, index))
+    assert sc.t[-1] - sc.switch_times[-1] == pytest.approx(end_gap, abs=1e-3)
+    res = identify(sc.model, sc.t, sc.y, sc.u, dwell=sc.dwell, **sc.identify_kwargs)
+    assert res.status == "ok"
+    assert len(res.switch_times) == len(sc.switch_times)
+    assert res.switch_times[-1] == pytest.approx(sc.switch_times[-1], abs=2 * sc.dt)
