@@ -569,16 +569,23 @@ def reduced(model, theta, x0, eta, taus, signs, dt, u, y_obs, *, time_columns=Fa
     jac = np.zeros((len(res), maps[0].shape[1]))
     if not (np.all(np.isfinite(G)) and np.all(np.isfinite(b)) and np.all(np.isfinite(rr))):
         return Reduced(np.full(len(res), np.inf), jac * np.nan, math.inf, out)
-    for kk, M in enumerate(maps):
-        d = np.sqrt(np.diag(G[kk]))
-        d[~(d > 0)] = 1.0
-        lam, vec = np.linalg.eigh(G[kk] / np.outer(d, d))
-        keep = lam > RANK_TOLERANCE * max(float(lam[-1]), 0.0)
-        vec = vec[:, keep]
-        rows = slice(nb * kk, nb * kk + int(keep.sum()))
-        # B = Q R with R = Lambda^1/2 V^T D; Q^T r = R^-T B^T r = Lambda^-1/2 V^T D^-1 b
-        res[rows] = (vec.T @ (b[kk] / d)) / np.sqrt(lam[keep])
-        jac[rows] = (np.sqrt(lam[keep])[:, None] * (vec.T * d)) @ M
+    # every segment at once (one eigh of the stack: a call per segment cost a tenth of a
+    # fit); a direction the segment does not resolve is a zero row
+    K = len(maps)
+    Gk, bk = G[:K], b[:K]
+    d = np.sqrt(np.diagonal(Gk, axis1=1, axis2=2))
+    d = np.where(d > 0, d, 1.0)
+    lam, vec = np.linalg.eigh(Gk / (d[:, :, None] * d[:, None, :]))
+    keep = lam > RANK_TOLERANCE * np.maximum(lam[:, -1:], 0.0)
+    root = np.sqrt(np.where(keep, lam, 1.0))
+    vt = np.swapaxes(vec, 1, 2)  # rows: the eigenvectors
+    # B = Q R with R = Lambda^1/2 V^T D; Q^T r = R^-T B^T r = Lambda^-1/2 V^T D^-1 b
+    qtr = np.einsum("kij,kj->ki", vt, bk / d) / root
+    rm = (root[:, :, None] * (vt * d[:, None, :])) @ np.stack(maps)
+    qtr[~keep] = 0.0
+    rm[~keep] = 0.0
+    res[: nb * K] = qtr.reshape(-1)
+    jac[: nb * K] = rm.reshape(nb * K, -1)
     rss = float(rr.sum())
     res[-1] = math.sqrt(max(rss - float(res @ res), 0.0))
     return Reduced(res, jac, rss, out)
