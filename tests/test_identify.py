@@ -62,9 +62,13 @@ CASES = [
     ("bouncing-ball", [9.81], [10.0, 0.0], [25.0, 20.0], [1.43, 3.71], [1, 1, 1]),
     ("rocking-block", [4.0], [0.15, 0.0], [0.6, -0.5], [0.781, 1.983], [1, -1, 1]),
     ("friction-pendulum", [0.2], [0.5, 0.0, 0.01], [-0.02, 0.01], [4.99, 7.77], [1, 1, 1]),
+    # a segment of one sample (its basis unresolved: rows dropped) and a switch past the end
+    ("thermostat", [1.3], [1.0, 2.0], [-6.5, 6.5, -6.5], [2.013, 2.03, 9.0], [1, 1, 1, 1]),
 ]
 segment_cases = pytest.mark.parametrize(
-    ("name", "th", "x0", "eta", "taus", "signs"), CASES, ids=[c[0] for c in CASES]
+    ("name", "th", "x0", "eta", "taus", "signs"),
+    CASES,
+    ids=[c[0] for c in CASES[:4]] + ["thermostat-short-segment"],
 )
 
 
