@@ -277,15 +277,12 @@ class EstimatorWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         est = ident.estimator
         est.check_time(t)
         fresh = ident.push(y, u if ident.uses_input else 0.0)
-        row = est.out_row()
-        params, rel = est.row_params(row)
-        k = 2 * len(params)
-        ok = row[k + 2] != 0 and ident.moved
+        params, ident_ok, rel, gamma, zeta, n, n_missing, _ = est.read_row(est.out_row())
+        ok = ident_ok and ident.moved
         since = ident.time_since_switch(t_now)
         self._estimate = EstimateInfo(
-            params, rel, ok, row[k], row[k + 1], int(row[k + 4]), int(row[k + 5]),
-            ident.switch_tuple, fresh, since,
-        )  # fmt: skip
+            params, rel, ok, gamma, zeta, n, n_missing, ident.switch_tuple, fresh, since
+        )
         if self._hold and not ok:
             feats = self._features[: len(params)]  # the value held since the last 1
         else:

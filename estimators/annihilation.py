@@ -789,21 +789,16 @@ class AnnihilationEstimator:
             {name: row[P + p] for p, name in enumerate(names)},
         )
 
-    def estimate(self, i: int = 0) -> Estimate:
-        """Stream ``i``'s running estimate."""
-        row = self._out[i].tolist()
+    def read_row(self, row: list[float]) -> tuple:
+        """The fields of :class:`Estimate`, in its order, from an :meth:`out_row`."""
         k = 2 * len(self.param_names)
         params, rel = self.row_params(row)
-        return Estimate(
-            params,
-            row[k + 2] != 0,
-            rel,
-            row[k],
-            row[k + 1],
-            int(row[k + 4]),
-            int(row[k + 5]),
-            row[k + 3] != 0,
-        )
+        return (params, row[k + 2] != 0, rel, row[k], row[k + 1], int(row[k + 4]),
+                int(row[k + 5]), row[k + 3] != 0)  # fmt: skip
+
+    def estimate(self, i: int = 0) -> Estimate:
+        """Stream ``i``'s running estimate."""
+        return Estimate(*self.read_row(self.out_row(i)))
 
     def estimates(self) -> BatchEstimate:
         """Every stream's running estimate (copies)."""

@@ -157,16 +157,16 @@ def identify(
     if stage == 1 or crowded is None:
         return result
     # switches crowd: refine on the record before them (again where they crowd there)
-    t = np.asarray(t, dtype=float)
+    t, y = np.asarray(t, dtype=float), np.asarray(y)
+    u = None if u is None else np.asarray(u)
     for _ in range(MAX_CUTS):
         end = crowded - 0.5 * support
         keep = t < end
         if not keep.sum() >= CUT_KEEPS * len(t):
             break
         part, crowded, _ = _identify_part(
-            name, t[keep], np.asarray(y)[keep], None if u is None else np.asarray(u)[keep],
-            stage, *args,
-        )  # fmt: skip
+            name, t[keep], y[keep], None if u is None else u[keep], stage, *args
+        )
         if crowded is None:
             if part.status == "ok":
                 later = np.sort(np.asarray(result.switch_times, dtype=float))
@@ -186,7 +186,7 @@ def _identify_part(name, t, y, u, stage, dwell, with_input, threshold, alpha, g,
 
     Returns:
         The identification, the first crowded switch instant [s] (None unless the
-        switches crowd, :func:`_first_crowded`), and the filter's support [s].
+        switches crowd, :func:`_judge`), and the filter's support [s].
     """
     first = run_stage1(name, t, y, u, dwell, with_input, threshold, alpha, g, known)
     if stage == 1:

@@ -101,6 +101,7 @@ def add_missed(
     window = dt if time_window is None else float(time_window)
     taus = np.asarray(fit.switch_times, dtype=np.float64)
     keep = taus[(taus > t[0] + dwell) & (taus < t[-1] - dwell)]
+    price = threshold**2 * sigma**2  # what an instant must lower the RSS by
     best = fit
     if len(keep) < len(taus):  # the ends' instants: decided again below
         try:
@@ -129,14 +130,13 @@ def add_missed(
             )
         except RefineError:
             break
-        if not best.rss - new.rss > threshold**2 * sigma**2:
+        if not best.rss - new.rss > price:
             break
         best = new
     # Deciding the ends again starts from a refit without their instants, which can lead
     # the fit elsewhere: kept only where it is worth its instants, at the price that
     # adding one must pay (measured: a thermostat's first and last switch taken out and
     # put back, a 17 % error and a residual std 1.5x the noise, from 0.9 % and 1.0x).
-    price = threshold**2 * sigma**2
     if best.rss + price * len(best.switch_times) > fit.rss + price * len(fit.switch_times):
         return fit
     return best
